@@ -1,0 +1,27 @@
+# Every target does its own set-up: a fresh clone needs only `make derive` and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: derive test check-generated lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	@touch $@
+
+derive: $(STAMP)
+	$(PY) -m derive generate
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+check-generated: $(STAMP)
+	$(PY) -m derive check
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check derive tests
+
+clean:
+	rm -rf build .pytest_cache

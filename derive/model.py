@@ -1,0 +1,198 @@
+"""The frozen ``Model``: named states, inputs, parameters, outputs and their expressions.
+
+A ``Model`` is the only thing the derivation hands to the backends. It is immutable; later
+options (motor lag, battery, sensors) build a new ``Model`` from an existing one with
+:meth:`Model.extend` instead of touching the base derivation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import sympy as sp
+
+__all__ = ["Model", "Quantity"]
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """A named scalar: a state, input, parameter, output or intermediate.
+
+    ``name`` is the code identifier (also the SymPy symbol name); ``latex`` is how documents show it.
+    """
+
+    name: str
+    unit: str
+    description: str
+    latex: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier():
+            raise ValueError(f"quantity name {self.name!r} is not an identifier")
+
+    @property
+    def symbol(self) -> sp.Symbol:
+        """The SymPy symbol (real) standing for this quantity."""
+        return sp.Symbol(self.name, real=True)
+
+    @property
+    def tex(self) -> str:
+        return self.latex or self.name
+
+
+def _column(exprs) -> sp.ImmutableMatrix:
+    return sp.ImmutableMatrix(len(exprs), 1, list(exprs))
+
+
+@dataclass(frozen=True)
+class Model:
+    """A plant ``x' = rhs(x, u, p)`` with outputs ``y = outputs_eq(x, u, p)``.
+
+    Attributes
+    ----------
+    name : ``<variant>_<layout>``, the prefix of every generated symbol.
+    rhs : state derivative in terms of x, u, p only.
+    intermediates : named sub-expressions (U1..U4, Omega_r) for documents; ``rhs_compact`` is the
+        same derivative written with them, ``rhs`` has them substituted.
+    mixer_matrix : 4 x N, U = mixer_matrix * [Omega_1^2 .. Omega_N^2] (parameters only).
+    allocation : N x 4, squared rotor speeds from desired U (the inverse mixer).
+    rotor_speeds : the N rotor speeds (rad/s) as expressions of x and u (the inputs, in the base models).
+    unit_quaternion : indices of states forming a unit quaternion (renormalized by integrators).
+    euler_singular : True when the model divides by cos(theta) (guarded, see ``frames``).
+    """
+
+    name: str
+    variant: str
+    layout: str
+    summary: str
+    states: tuple[Quantity, ...]
+    inputs: tuple[Quantity, ...]
+    params: tuple[Quantity, ...]
+    rhs_compact: sp.ImmutableMatrix
+    intermediates: tuple[tuple[Quantity, sp.Expr], ...]
+    mixer_matrix: sp.ImmutableMatrix
+    allocation: sp.ImmutableMatrix
+    rotor_speeds: sp.ImmutableMatrix
+    assumptions: tuple[str, ...]
+    outputs: tuple[Quantity, ...] = ()
+    outputs_eq: sp.ImmutableMatrix = field(default_factory=lambda: sp.ImmutableMatrix(0, 1, []))
+    unit_quaternion: tuple[int, ...] = ()
+    euler_singular: bool = False
+    rhs: sp.ImmutableMatrix = field(init=False, compare=False)
+
+    def __post_init__(self) -> None:
+        subs = {q.symbol: e for q, e in self.intermediates}
+        object.__setattr__(self, "rhs", sp.ImmutableMatrix(self.rhs_compact.xreplace(subs)))
+        names = [q.name for q in self.states + self.inputs + self.params + self.outputs]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ValueError(f"{self.name}: names used twice: {duplicates}")
+        if self.rhs.shape != (len(self.states), 1):
+            raise ValueError(f"{self.name}: rhs has shape {self.rhs.shape}, expected ({self.nx}, 1)")
+        if self.outputs_eq.shape != (len(self.outputs), 1):
+            raise ValueError(f"{self.name}: outputs_eq shape does not match {len(self.outputs)} outputs")
+        known = set(self.x) | set(self.u) | set(self.p)
+        stray = (self.rhs.free_symbols | self.outputs_eq.free_symbols) - known
+        if stray:
+            raise ValueError(f"{self.name}: expressions use undeclared symbols {sorted(map(str, stray))}")
+
+    # -- layouts, declared once in the tuples above ------------------------------------------
+    @property
+    def nx(self) -> int:
+        return len(self.states)
+
+    @property
+    def nu(self) -> int:
+        return len(self.inputs)
+
+    @property
+    def np(self) -> int:
+        return len(self.params)
+
+    @property
+    def ny(self) -> int:
+        return len(self.outputs)
+
+    @property
+    def x(self) -> sp.ImmutableMatrix:
+        return _column([q.symbol for q in self.states])
+
+    @property
+    def u(self) -> sp.ImmutableMatrix:
+        return _column([q.symbol for q in self.inputs])
+
+    @property
+    def p(self) -> sp.ImmutableMatrix:
+        return _column([q.symbol for q in self.params])
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(q.name for q in self.states)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(q.name for q in self.inputs)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return tuple(q.name for q in self.params)
+
+    def index(self, name: str) -> int:
+        """Position of a state by name."""
+        try:
+            return self.state_names.index(name)
+        except ValueError:
+            raise KeyError(f"{self.name} has no state {name!r}; states are {self.state_names}") from None
+
+    @property
+    def mixer(self) -> sp.ImmutableMatrix:
+        """U1..U4 from the inputs (rotor speeds): ``mixer_matrix * Omega^2``."""
+        return sp.ImmutableMatrix(self.mixer_matrix * self.rotor_speeds.applyfunc(lambda w: w**2))
+
+    @property
+    def latex_names(self) -> dict[sp.Symbol, str]:
+        """Symbol -> LaTeX, for ``sympy.latex(..., symbol_names=...)``."""
+        every = self.states + self.inputs + self.params + self.outputs
+        every += tuple(q for q, _ in self.intermediates)
+        return {q.symbol: q.tex for q in every}
+
+    def extend(
+        self,
+        name: str,
+        *,
+        states: tuple[Quantity, ...] = (),
+        rhs: tuple[sp.Expr, ...] = (),
+        inputs: tuple[Quantity, ...] | None = None,
+        input_subs: dict[sp.Symbol, sp.Expr] | None = None,
+        params: tuple[Quantity, ...] = (),
+        outputs: tuple[Quantity, ...] = (),
+        outputs_eq: tuple[sp.Expr, ...] = (),
+        assumptions: tuple[str, ...] = (),
+        summary: str | None = None,
+    ) -> Model:
+        """A new model with states, parameters and outputs appended.
+
+        ``inputs`` (if given) replaces the input vector; ``input_subs`` rewrites the old inputs
+        in every existing expression, e.g. rotor speeds becoming motor states. The base model
+        is untouched.
+        """
+        if len(states) != len(rhs):
+            raise ValueError(f"{name}: {len(states)} new states but {len(rhs)} right-hand sides")
+        if len(outputs) != len(outputs_eq):
+            raise ValueError(f"{name}: {len(outputs)} new outputs but {len(outputs_eq)} equations")
+        subs = dict(input_subs or {})
+        compact = list(self.rhs_compact.xreplace(subs)) + list(rhs)
+        return replace(
+            self,
+            name=name,
+            summary=self.summary if summary is None else summary,
+            states=self.states + tuple(states),
+            inputs=self.inputs if inputs is None else tuple(inputs),
+            params=self.params + tuple(params),
+            rhs_compact=_column(compact),
+            intermediates=tuple((q, sp.sympify(e).xreplace(subs)) for q, e in self.intermediates),
+            rotor_speeds=sp.ImmutableMatrix(self.rotor_speeds.xreplace(subs)),
+            outputs=self.outputs + tuple(outputs),
+            outputs_eq=_column(list(self.outputs_eq.xreplace(subs)) + list(outputs_eq)),
+            assumptions=self.assumptions + tuple(assumptions),
+        )

@@ -1,0 +1,18 @@
+"""The literal list of everything ``make derive`` writes, built from the models and the airframe."""
+
+from __future__ import annotations
+
+from derive import docs
+from derive.airframes import Airframe, builtin_airframe
+from derive.physics import MODEL_NAMES, build_model
+from derive.render import Output
+
+__all__ = ["all_outputs"]
+
+
+def all_outputs(airframe: Airframe | None = None) -> list[Output]:
+    """Render every generated file in memory (nothing is written here)."""
+    airframe = airframe or builtin_airframe()
+    models = [build_model(name) for name in MODEL_NAMES]
+    outputs = [docs.equations_document(models, airframe)]
+    return outputs
