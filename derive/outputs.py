@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from derive import docs
+from derive import codegen, docs
 from derive.airframes import Airframe, builtin_airframe
 from derive.physics import MODEL_NAMES, build_model
 from derive.render import Output
@@ -15,4 +15,8 @@ def all_outputs(airframe: Airframe | None = None) -> list[Output]:
     airframe = airframe or builtin_airframe()
     models = [build_model(name) for name in MODEL_NAMES]
     outputs = [docs.equations_document(models, airframe)]
+    for model in models:
+        outputs += codegen.c_outputs(model, airframe)
+        outputs += codegen.python_outputs(model, airframe)
+    outputs += codegen.build_fragments(models)
     return outputs

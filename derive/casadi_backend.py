@@ -1,0 +1,407 @@
+"""SymPy to CasADi: model functions, their Jacobians, an RK4 step and the compiled-library cache.
+
+Every function of a model takes the model's column vectors ``x`` (NX), ``u`` (NU), ``p`` (NP) and,
+for the integrator, the step ``dt`` (s); names follow ``<model>_<what>``:
+
+========================  ===================  ====================================================
+function                  inputs               outputs
+========================  ===================  ====================================================
+``<model>_f``             x, u, p              xdot (NX)
+``<model>_jacobians``     x, u, p              A = df/dx (NX x NX), B = df/du (NX x NU)
+``<model>_rk4``           x, u, p, dt          x_next (NX), one classical RK4 step
+``<model>_rk4_jacobians`` x, u, p, dt          A_d = dx_next/dx, B_d = dx_next/du (an EKF's prediction)
+``<model>_outputs``       x, u, p              y, C = dy/dx, D = dy/du (only when the model has outputs)
+========================  ===================  ====================================================
+
+The SymPy expression tree is walked node by node into CasADi ``SX`` (no strings, no ``eval``); the
+walk is memoized on the SymPy node, so a sub-expression that occurs many times becomes one shared
+``SX`` node. Jacobians come from CasADi's algorithmic differentiation of that graph.
+
+Compiled functions: CasADi's code generator writes one C file per model, the system C compiler turns
+it into a shared library named by a hash of its content in :data:`BUILD_DIR`, and
+``casadi.external`` loads it. A library with the same hash is reused, never rebuilt. Without a C
+compiler the ``SX`` functions are used instead, with one warning per process.
+
+Calling a CasADi function with numpy arrays costs more in argument conversion than the evaluation
+of these small models (REFERENCE.md section 5); :func:`evaluate_batch` evaluates N states per call
+through a mapped function taking NX x N matrices.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import operator
+import os
+import shutil
+import subprocess
+import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from functools import cache, reduce
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from derive.model import Model
+from derive.physics import build_model
+
+__all__ = [
+    "BUILD_DIR",
+    "CFLAGS",
+    "FUNCTION_KINDS",
+    "CompileError",
+    "ModelFunctions",
+    "UnsupportedExpressionError",
+    "batch",
+    "build_functions",
+    "build_library",
+    "evaluate_batch",
+    "find_compiler",
+    "functions",
+    "load_library",
+    "model_functions",
+    "rk4_step",
+    "sympy_to_casadi",
+]
+
+#: Where compiled libraries are cached: ``<repository>/build/casadi`` (ignored by git, never generated/).
+BUILD_DIR = Path(__file__).resolve().parent.parent / "build" / "casadi"
+#: Compiler flags; ``-ffp-contract=off`` keeps the compiled arithmetic identical to the SX virtual
+#: machine's (no fused multiply-adds), so both paths give the same numbers bit for bit.
+CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off")
+#: The functions every model has, in the order of :class:`ModelFunctions`' fields.
+FUNCTION_KINDS = ("f", "jacobians", "rk4", "rk4_jacobians")
+
+
+class UnsupportedExpressionError(TypeError):
+    """A SymPy node the CasADi walker does not translate; the message names the node type."""
+
+
+class CompileError(RuntimeError):
+    """The C compiler was found but failed on CasADi's generated code."""
+
+
+# -- SymPy -> CasADi --------------------------------------------------------------------------
+
+
+def _power(base: ca.SX, exponent: sp.Expr, walk: Callable[[sp.Basic], ca.SX]) -> ca.SX:
+    """``base ** exponent``: integer powers exactly, +-1/2 as square roots, anything else as pow."""
+    if exponent.is_Integer:
+        n = int(exponent)
+        return base**n if n >= 0 else 1 / base ** (-n)
+    if exponent == sp.S.Half:
+        return ca.sqrt(base)
+    if exponent == -sp.S.Half:
+        return 1 / ca.sqrt(base)
+    return ca.power(base, walk(exponent))
+
+
+def _piecewise(pieces: list[tuple[ca.SX, ca.SX]]) -> ca.SX:
+    """Nested ``if_else`` from the last piece outwards; no true condition left gives NaN, as SymPy."""
+    result = ca.SX(np.nan)
+    for value, condition in reversed(pieces):
+        result = ca.if_else(condition, value, result)
+    return result
+
+
+def _fold(op: Callable[[ca.SX, ca.SX], ca.SX]) -> Callable[..., ca.SX]:
+    return lambda *args: reduce(op, args)
+
+
+# Node type -> CasADi operation on the already converted arguments.
+_OPERATIONS: dict[type, Callable[..., ca.SX]] = {
+    sp.Add: _fold(operator.add),
+    sp.Mul: _fold(operator.mul),
+    sp.sin: ca.sin,
+    sp.cos: ca.cos,
+    sp.tan: ca.tan,
+    sp.Abs: ca.fabs,
+    sp.StrictGreaterThan: operator.gt,
+    sp.GreaterThan: operator.ge,
+    sp.StrictLessThan: operator.lt,
+    sp.LessThan: operator.le,
+    sp.Equality: ca.eq,
+    sp.Unequality: ca.ne,
+    sp.And: _fold(ca.logic_and),
+    sp.Or: _fold(ca.logic_or),
+    sp.Not: ca.logic_not,
+}
+
+
+def _constant(node: sp.Basic) -> ca.SX:
+    value = float(node)
+    if not np.isfinite(value):
+        raise UnsupportedExpressionError(f"cannot convert the non-finite SymPy constant {node} to CasADi")
+    return ca.SX(value)
+
+
+def sympy_to_casadi(exprs: Iterable[sp.Expr], symbols: Mapping[sp.Symbol, ca.SX]) -> list[ca.SX]:
+    """Translate SymPy expressions into CasADi ``SX``, node by node, sharing repeated sub-expressions.
+
+    Parameters
+    ----------
+    exprs : expressions in the symbols of ``symbols`` only.
+    symbols : SymPy symbol -> scalar ``SX`` it stands for.
+
+    Returns
+    -------
+    list of ca.SX
+        One scalar ``SX`` per expression.
+
+    Raises
+    ------
+    UnsupportedExpressionError
+        For a node type without a translation (the message names it) or a symbol not in ``symbols``.
+    """
+    memo: dict[sp.Basic, ca.SX] = dict(symbols)
+
+    def walk(node: sp.Basic) -> ca.SX:  # recursion depth is the tree depth (tens here)
+        if node in memo:
+            return memo[node]
+        if isinstance(node, (sp.Number, sp.NumberSymbol)):
+            out = _constant(node)
+        elif node is sp.true or node is sp.false:
+            out = ca.SX(float(bool(node)))
+        elif isinstance(node, sp.Symbol):
+            raise UnsupportedExpressionError(f"free symbol {node} is not an input of the CasADi function")
+        elif isinstance(node, sp.Pow):
+            out = _power(walk(node.base), node.exp, walk)
+        elif isinstance(node, sp.Piecewise):
+            out = _piecewise([(walk(e), walk(c)) for e, c in node.args])
+        elif type(node) in _OPERATIONS:
+            out = _OPERATIONS[type(node)](*(walk(a) for a in node.args))
+        else:
+            raise UnsupportedExpressionError(
+                f"cannot convert SymPy node {type(node).__name__} ({node}) to CasADi; "
+                f"supported are numbers, symbols, Pow, Piecewise, {', '.join(t.__name__ for t in _OPERATIONS)}"
+            )
+        memo[node] = out
+        return out
+
+    return [walk(sp.sympify(e)) for e in exprs]
+
+
+# -- the functions of a model -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ModelFunctions:
+    """The CasADi functions of one model (see the module docstring for their signatures).
+
+    Attributes
+    ----------
+    name : the model's name, the prefix of every function name.
+    f, jacobians, rk4, rk4_jacobians : the functions listed in the module docstring.
+    outputs : ``(x, u, p) -> (y, C, D)``, or None when the model has no outputs.
+    library : the shared library the functions were loaded from; None for ``SX`` functions.
+    """
+
+    name: str
+    f: ca.Function
+    jacobians: ca.Function
+    rk4: ca.Function
+    rk4_jacobians: ca.Function
+    outputs: ca.Function | None = None
+    library: Path | None = None
+
+    @property
+    def compiled(self) -> bool:
+        """True when the functions run compiled C (``casadi.external``), False for ``SX``."""
+        return self.library is not None
+
+    def all(self) -> tuple[ca.Function, ...]:
+        """Every function, outputs last when present."""
+        every = tuple(getattr(self, kind) for kind in FUNCTION_KINDS)
+        return every + ((self.outputs,) if self.outputs is not None else ())
+
+
+def rk4_step(
+    f: Callable[..., ca.SX], x: ca.SX, u: ca.SX, p: ca.SX, dt: ca.SX, unit_quaternion: Sequence[int] = ()
+) -> ca.SX:
+    """One classical RK4 step with zero-order-hold ``u``; renormalizes the states in ``unit_quaternion``.
+
+    The quaternion's polynomial rotation matrix is a rotation only on ``|q| = 1`` (see
+    :func:`derive.frames.rotation_from_quat`), so the step projects it back onto the unit sphere.
+    """
+    k1 = f(x, u, p)
+    k2 = f(x + dt / 2 * k1, u, p)
+    k3 = f(x + dt / 2 * k2, u, p)
+    k4 = f(x + dt * k3, u, p)
+    x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    if not unit_quaternion:
+        return x_next
+    rows = list(unit_quaternion)
+    q = x_next[rows]
+    parts = [x_next[i] for i in range(x.shape[0])]
+    for j, i in enumerate(rows):
+        parts[i] = q[j] / ca.norm_2(q)
+    return ca.vertcat(*parts)
+
+
+def _symbols(model: Model) -> tuple[ca.SX, ca.SX, ca.SX, dict[sp.Symbol, ca.SX]]:
+    x, u, p = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("p", model.np)
+    table = {}
+    for sym_vector, sx_vector in ((model.x, x), (model.u, u), (model.p, p)):
+        table.update({s: sx_vector[i] for i, s in enumerate(sym_vector)})
+    return x, u, p, table
+
+
+def _output_function(model: Model, x: ca.SX, u: ca.SX, p: ca.SX, table: dict) -> ca.Function | None:
+    if model.ny == 0:
+        return None
+    y = ca.vertcat(*sympy_to_casadi(model.outputs_eq, table))
+    C, D = ca.jacobian(y, x), ca.jacobian(y, u)
+    return ca.Function(f"{model.name}_outputs", [x, u, p], [y, C, D], ["x", "u", "p"], ["y", "C", "D"])
+
+
+def build_functions(model: Model) -> ModelFunctions:
+    """The ``SX`` functions of any model (uncached; :func:`functions` caches the built-in ones)."""
+    x, u, p, table = _symbols(model)
+    dt = ca.SX.sym("dt")
+    xdot = ca.vertcat(*sympy_to_casadi(model.rhs, table))
+    f = ca.Function(f"{model.name}_f", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
+    jac = ca.Function(
+        f"{model.name}_jacobians", [x, u, p], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)], ["x", "u", "p"], ["A", "B"]
+    )
+    x_next = rk4_step(f, x, u, p, dt, model.unit_quaternion)
+    rk4 = ca.Function(f"{model.name}_rk4", [x, u, p, dt], [x_next], ["x", "u", "p", "dt"], ["x_next"])
+    rk4_jac = ca.Function(
+        f"{model.name}_rk4_jacobians",
+        [x, u, p, dt],
+        [ca.jacobian(x_next, x), ca.jacobian(x_next, u)],
+        ["x", "u", "p", "dt"],
+        ["A_d", "B_d"],
+    )
+    return ModelFunctions(model.name, f, jac, rk4, rk4_jac, _output_function(model, x, u, p, table))
+
+
+# -- the compiled-library cache ---------------------------------------------------------------
+
+
+def find_compiler() -> str | None:
+    """The C compiler: ``$CC`` if set, else the first of cc, gcc, clang on PATH; None if there is none."""
+    candidates = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
+    return next((path for path in map(shutil.which, candidates) if path), None)
+
+
+def _generated_c(fns: Sequence[ca.Function], stem: str) -> str:
+    generator = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
+    for fn in fns:
+        generator.add(fn)
+    return generator.dump()
+
+
+def _compile(compiler: str, source: Path, library: Path) -> None:
+    """Compile ``source`` into ``library`` atomically (a temporary name, then a rename)."""
+    partial = library.with_name(f"{library.name}.{os.getpid()}.tmp")
+    result = subprocess.run(
+        [compiler, *CFLAGS, str(source), "-o", str(partial), "-lm"], capture_output=True, text=True, check=False
+    )
+    if result.returncode != 0:
+        partial.unlink(missing_ok=True)
+        raise CompileError(f"{compiler} failed on {source}:\n{result.stderr}")
+    os.replace(partial, library)
+
+
+def build_library(fns: Sequence[ca.Function], stem: str, build_dir: Path, compiler: str) -> Path:
+    """Generate C for ``fns`` and compile it into ``build_dir``, unless a library with its hash exists.
+
+    The file name carries a hash of the C code, the compiler and :data:`CFLAGS`, so a changed model
+    gets a new library and an unchanged one is reused without running the compiler.
+    """
+    code = _generated_c(fns, stem)
+    digest = hashlib.sha256("\n".join([code, compiler, *CFLAGS]).encode()).hexdigest()[:16]
+    library = build_dir / f"{stem}_{digest}.so"
+    if not library.exists():
+        build_dir.mkdir(parents=True, exist_ok=True)
+        source = library.with_suffix(".c")
+        source.write_text(code, encoding="utf-8")
+        _compile(compiler, source, library)
+    return library
+
+
+def load_library(sx: ModelFunctions, library: Path) -> ModelFunctions:
+    """The same functions, loaded from ``library`` with ``casadi.external``."""
+    loaded = [ca.external(fn.name(), str(library)) for fn in sx.all()]
+    outputs = loaded[len(FUNCTION_KINDS)] if sx.outputs is not None else None
+    return ModelFunctions(sx.name, *loaded[: len(FUNCTION_KINDS)], outputs=outputs, library=library)
+
+
+@cache
+def _warn_no_compiler() -> None:
+    """Say once per process that the compiled path is not available."""
+    warnings.warn(
+        "no C compiler found ($CC, cc, gcc, clang): CasADi model functions run in the SX virtual machine",
+        RuntimeWarning,
+        stacklevel=4,
+    )
+
+
+@cache
+def functions(name: str, *, compiled: bool = True) -> ModelFunctions:
+    """The functions of the built-in model ``name``, built once per process.
+
+    Parameters
+    ----------
+    name : one of :data:`derive.physics.MODEL_NAMES`.
+    compiled : load compiled C from :data:`BUILD_DIR` (built there on first use); falls back to
+        the ``SX`` functions, with one warning per process, when there is no C compiler.
+    """
+    sx = build_functions(build_model(name))
+    if not compiled:
+        return sx
+    compiler = find_compiler()
+    if compiler is None:
+        _warn_no_compiler()
+        return sx
+    return load_library(sx, build_library(sx.all(), name, BUILD_DIR, compiler))
+
+
+def model_functions(model: Model) -> ModelFunctions:
+    """``SX`` functions for ``model``: the cached ones for a built-in model, built afresh otherwise."""
+    try:
+        builtin = build_model(model.name)
+    except ValueError:
+        builtin = None
+    return functions(model.name, compiled=False) if builtin is model else build_functions(model)
+
+
+# -- many states per call ---------------------------------------------------------------------
+
+
+@cache
+def batch(name: str, kind: str, n: int, *, compiled: bool = True) -> ca.Function:
+    """``functions(name).<kind>`` mapped over ``n`` columns: inputs NX x n (a single column broadcasts)."""
+    if kind not in FUNCTION_KINDS:
+        raise ValueError(f"unknown function kind {kind!r}; choose from {FUNCTION_KINDS}")
+    return getattr(functions(name, compiled=compiled), kind).map(n)
+
+
+def evaluate_batch(name: str, kind: str, *args: np.ndarray, compiled: bool = True) -> list[np.ndarray]:
+    """Evaluate ``functions(name).<kind>`` at N points in one call.
+
+    Parameters
+    ----------
+    name : a built-in model name.
+    kind : one of :data:`FUNCTION_KINDS`.
+    *args : the function's inputs as arrays with N columns (x: NX x N, u: NU x N, p: NP x N, dt: 1 x N);
+        an input with one column (or a scalar dt) is used for every point.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        Vector outputs as ROWS x N arrays (like the inputs); matrix outputs as N x ROWS x COLS.
+    """
+    single = getattr(functions(name, compiled=compiled), kind)
+    arrays = [np.asarray(a, dtype=float).reshape(single.size1_in(i), -1) for i, a in enumerate(args)]
+    n = max(a.shape[1] for a in arrays)
+    fn = batch(name, kind, n, compiled=compiled)
+    results = fn.call([ca.DM(a) for a in arrays])
+    shaped = []
+    for i, out in enumerate(results):
+        rows, cols = fn.size_out(i)[0], fn.size_out(i)[1] // n
+        dense = np.asarray(out.full())
+        shaped.append(dense if cols == 1 else dense.reshape(rows, n, cols).transpose(1, 0, 2))
+    return shaped
