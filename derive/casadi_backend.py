@@ -263,7 +263,11 @@ def build_functions(model: Model) -> ModelFunctions:
     xdot = ca.vertcat(*sympy_to_casadi(model.rhs, table))
     f = ca.Function(f"{model.name}_f", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
     jac = ca.Function(
-        f"{model.name}_jacobians", [x, u, p], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)], ["x", "u", "p"], ["A", "B"]
+        f"{model.name}_jacobians",
+        [x, u, p],
+        [ca.jacobian(xdot, x), ca.jacobian(xdot, u)],
+        ["x", "u", "p"],
+        ["A", "B"],
     )
     x_next = rk4_step(f, x, u, p, dt, model.unit_quaternion)
     rk4 = ca.Function(f"{model.name}_rk4", [x, u, p, dt], [x_next], ["x", "u", "p", "dt"], ["x_next"])
@@ -297,7 +301,10 @@ def _compile(compiler: str, source: Path, library: Path) -> None:
     """Compile ``source`` into ``library`` atomically (a temporary name, then a rename)."""
     partial = library.with_name(f"{library.name}.{os.getpid()}.tmp")
     result = subprocess.run(
-        [compiler, *CFLAGS, str(source), "-o", str(partial), "-lm"], capture_output=True, text=True, check=False
+        [compiler, *CFLAGS, str(source), "-o", str(partial), "-lm"],
+        capture_output=True,
+        text=True,
+        check=False,
     )
     if result.returncode != 0:
         partial.unlink(missing_ok=True)

@@ -1,0 +1,302 @@
+"""CasADi functions against SymPy ``lambdify``, finite differences, and the compiled library cache."""
+
+from __future__ import annotations
+
+import warnings
+from functools import cache
+
+import casadi as ca
+import numpy as np
+import pytest
+import sympy as sp
+from conftest import S
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from derive import casadi_backend as cb
+from derive.airframes import builtin_airframe
+from derive.physics import MODEL_NAMES, build_model
+
+N_RANDOM = 1000
+OS4 = np.array(builtin_airframe().values)
+
+# Tolerance of every CasADi-against-lambdify comparison: |a - b| <= 1e-12 * max(1, |b|) per entry.
+# Both sides evaluate the same SymPy tree in double precision; they differ only in the order of
+# operations (CasADi's graph against numpy's printed expression) and, for Jacobians, in algorithmic
+# against symbolic differentiation. Rounding then grows with the size of the result for large entries
+# and stays near 1e-16 absolute around zero, hence max(1, |b|). The largest error measured is below
+# 1e-13, so 1e-12 leaves an order of magnitude of headroom and still catches any wrong term.
+RTOL = 1e-12
+
+
+def assert_close(actual: np.ndarray, expected: np.ndarray, rtol: float = RTOL) -> None:
+    actual, expected = np.broadcast_arrays(np.asarray(actual, float), np.asarray(expected, float))
+    bound = rtol * np.maximum(1.0, np.abs(expected))
+    bad = ~(np.abs(actual - expected) <= bound)
+    assert not bad.any(), (
+        f"{bad.sum()} entries differ; worst {np.max(np.abs(actual - expected) - bound):.3g} over"
+    )
+
+
+# -- SymPy references, built lazily once per model ---------------------------------------------
+
+
+@cache
+def reference(name: str):
+    """``lambdify``-ed f, A, B of a model, vectorised over columns: each returns an (..., N) array."""
+    model = build_model(name)
+    args = [*model.x, *model.u, *model.p]
+    f = sp.lambdify(args, list(model.rhs), "numpy")
+    A = sp.lambdify(args, list(model.rhs.jacobian(model.x)), "numpy")
+    B = sp.lambdify(args, list(model.rhs.jacobian(model.u)), "numpy")
+
+    def columns(fn, shape):
+        def call(x, u, p):
+            n = x.shape[1]
+            flat = [np.broadcast_to(np.asarray(v, float), (n,)) for v in fn(*x, *u, *p)]
+            return np.array(flat).reshape(*shape, n)
+
+        return call
+
+    return columns(f, (model.nx,)), columns(A, (model.nx, model.nx)), columns(B, (model.nx, model.nu))
+
+
+def numpy_rk4(name: str, x: np.ndarray, u: np.ndarray, p: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """The classical RK4 step around the lambdified f, renormalizing a quaternion like the backend."""
+    f = reference(name)[0]
+    k1 = f(x, u, p)
+    k2 = f(x + dt / 2 * k1, u, p)
+    k3 = f(x + dt / 2 * k2, u, p)
+    k4 = f(x + dt * k3, u, p)
+    out = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    rows = list(build_model(name).unit_quaternion)
+    if rows:
+        out[rows] /= np.linalg.norm(out[rows], axis=0)
+    return out
+
+
+def random_points(name: str, n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """Seeded states, rotor speeds, parameter sets (OS4 scaled by 0.5..2 each) and steps, as columns."""
+    model = build_model(name)
+    rng = np.random.default_rng(seed)
+    x = np.empty((model.nx, n))
+    x[:3] = rng.normal(0, 10, (3, n))
+    if model.unit_quaternion:
+        q = rng.normal(size=(4, n))
+        x[3:7] = q / np.linalg.norm(q, axis=0)
+    else:
+        x[3:6] = rng.uniform([[-np.pi], [-1.5], [-np.pi]], [[np.pi], [1.5], [np.pi]], (3, n))
+    x[-6:-3] = rng.normal(0, 5, (3, n))  # world velocity, m/s
+    x[-3:] = rng.normal(0, 3, (3, n))  # angular rates, rad/s
+    u = rng.uniform(0, 700, (model.nu, n))
+    p = OS4[:, None] * rng.uniform(0.5, 2, (model.np, n))
+    dt = rng.uniform(1e-4, 0.05, (1, n))
+    return x, u, p, dt
+
+
+# -- agreement with SymPy ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_f_jacobians_and_rk4_agree_with_lambdify_at_random_points(name):
+    x, u, p, dt = random_points(name, N_RANDOM, seed=MODEL_NAMES.index(name))
+    f_ref, A_ref, B_ref = reference(name)
+    (xdot,) = cb.evaluate_batch(name, "f", x, u, p, compiled=False)
+    A, B = cb.evaluate_batch(name, "jacobians", x, u, p, compiled=False)
+    (x_next,) = cb.evaluate_batch(name, "rk4", x, u, p, dt, compiled=False)
+    assert_close(xdot, f_ref(x, u, p))
+    assert_close(A, A_ref(x, u, p).transpose(2, 0, 1))
+    assert_close(B, B_ref(x, u, p).transpose(2, 0, 1))
+    assert_close(x_next, numpy_rk4(name, x, u, p, dt))
+
+
+def _edge_point(draw, name: str) -> tuple[np.ndarray, ...]:
+    """One point from the edges: pitch at the Euler singularity, stopped or racing rotors, zero Jr and A."""
+    model = build_model(name)
+
+    def floats(lo: float, hi: float) -> st.SearchStrategy[float]:
+        return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+
+    x = np.array(draw(st.lists(floats(-1e3, 1e3), min_size=model.nx, max_size=model.nx)))
+    if model.unit_quaternion:
+        q = np.array(draw(st.lists(floats(-1, 1), min_size=4, max_size=4)))
+        x[3:7] = q / np.linalg.norm(q) if np.linalg.norm(q) > 1e-3 else [1, 0, 0, 0]
+    else:
+        x[3], x[5] = draw(floats(-np.pi, np.pi)), draw(floats(-np.pi, np.pi))
+        # theta on either side of +-90 deg, crossing the 1e-6 guard on cos(theta) of the rigid model
+        x[4] = draw(st.sampled_from([1, -1])) * np.pi / 2 + draw(floats(-1e-5, 1e-5) | floats(-1.0, 1.0))
+    u = np.array(draw(st.lists(floats(0, 3000), min_size=model.nu, max_size=model.nu)))
+    p = OS4 * np.array(draw(st.lists(floats(0.1, 10), min_size=model.np, max_size=model.np)))
+    zeroed = draw(st.sets(st.sampled_from(["Jr", "Ax", "Ay", "Az"])))
+    p[[model.param_names.index(k) for k in zeroed]] = 0.0
+    dt = draw(floats(1e-6, 0.02))
+    return x[:, None], u[:, None], p[:, None], np.array([[dt]])
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(data=st.data())
+def test_f_jacobians_and_rk4_agree_with_lambdify_at_edges(name, data):
+    x, u, p, dt = _edge_point(data.draw, name)
+    fns = cb.functions(name, compiled=False)
+    f_ref, A_ref, B_ref = reference(name)
+    assert_close(fns.f(x, u, p).full(), f_ref(x, u, p))
+    A, B = fns.jacobians(x, u, p)
+    assert_close(A.full(), A_ref(x, u, p)[..., 0])
+    assert_close(B.full(), B_ref(x, u, p)[..., 0])
+    assert_close(fns.rk4(x, u, p, dt).full(), numpy_rk4(name, x.copy(), u, p, dt))
+
+
+def central_differences(name: str, kind: str, x, u, p, dt, wrt: int) -> np.ndarray:
+    """Central differences of ``kind``'s first output with respect to input ``wrt`` (0: x, 1: u).
+
+    All 2 * n * N perturbed points go through one batch call. The step 6e-6 * max(1, |v|) is about
+    eps^(1/3), which balances truncation (h^2 f''' / 6) against rounding (eps |f| / h).
+    """
+    args = [x, u, p, dt][: 4 if kind == "rk4" else 3]
+    base = args[wrt]
+    n_var, n = base.shape
+    h = 6e-6 * np.maximum(1.0, np.abs(base))
+    columns = []
+    for sign in (1, -1):
+        for j in range(n_var):
+            moved = base.copy()
+            moved[j] += sign * h[j]
+            columns.append(moved)
+    stacked = [np.tile(a, 2 * n_var) for a in args]
+    stacked[wrt] = np.concatenate(columns, axis=1)
+    (out,) = cb.evaluate_batch(name, kind, *stacked, compiled=False)
+    plus, minus = np.split(out, 2, axis=1)
+    diff = (plus - minus).reshape(out.shape[0], n_var, n) / (2 * h[None])
+    return diff.transpose(2, 0, 1)  # N x rows x n_var, like the Jacobian batches
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_jacobians_agree_with_central_differences(name):
+    x, u, p, dt = random_points(name, 100, seed=100 + MODEL_NAMES.index(name))
+    if not build_model(name).unit_quaternion:
+        x[4] = np.clip(x[4], -1.2, 1.2)  # pitch away from +-90 deg, where finite differences cross the guard
+    A, B = cb.evaluate_batch(name, "jacobians", x, u, p, compiled=False)
+    A_d, B_d = cb.evaluate_batch(name, "rk4_jacobians", x, u, p, dt, compiled=False)
+    # Finite differences are good to about eps^(2/3) ~ 4e-11 of the function's scale; entries here
+    # reach 1e3 (rates times inertia ratios), so 1e-6 relative to max(1, row max) is what they allow.
+    for exact, kind, wrt in ((A, "f", 0), (B, "f", 1), (A_d, "rk4", 0), (B_d, "rk4", 1)):
+        approx = central_differences(name, kind, x, u, p, dt, wrt)
+        scale = np.maximum(1.0, np.abs(exact).max(axis=2, keepdims=True))
+        assert np.all(np.abs(exact - approx) <= 1e-6 * scale), f"{kind} d/d{'xu'[wrt]}"
+
+
+# -- the walker -------------------------------------------------------------------------------
+
+
+def test_walker_translates_every_supported_node():
+    a, b = S("a"), S("b")
+    exprs = [
+        a**3 + a**-2 + sp.sqrt(b) + 1 / sp.sqrt(b) + b ** sp.Rational(3, 2) + (a**2 + 1) ** b,
+        sp.sin(a) * sp.cos(b) - sp.tan(a) + sp.Abs(a - b) + sp.Float(0.25) * sp.pi + sp.Rational(1, 3),
+        sp.Piecewise(
+            (a, a > b),
+            (b, sp.And(a <= 0, sp.Ne(b, 1))),
+            (2 * a, sp.Or(sp.Eq(a, 0), sp.Not(b < 3))),
+            (-a, True),
+        ),
+        sp.Piecewise((a, sp.Abs(sp.cos(a)) >= sp.Rational(1, 10**6)), (sp.Rational(1, 10**6), True)),
+    ]
+    sa, sb = ca.SX.sym("a"), ca.SX.sym("b")
+    fn = ca.Function("walk", [sa, sb], cb.sympy_to_casadi(exprs, {a: sa, b: sb}))
+    ref = sp.lambdify([a, b], exprs, "math")
+    for va, vb in [(0.7, 2.0), (-0.3, 0.5), (0.0, 4.0), (-1.2, 1.0), (np.pi / 2, 2.5)]:
+        got = [float(v) for v in fn(va, vb)]
+        np.testing.assert_allclose(got, ref(va, vb), rtol=1e-14)
+
+
+def test_walker_names_the_unsupported_node():
+    a = S("a")
+    with pytest.raises(cb.UnsupportedExpressionError, match=r"SymPy node exp \(exp\(a\)\)"):
+        cb.sympy_to_casadi([sp.sin(a) + sp.exp(a)], {a: ca.SX.sym("a")})
+    with pytest.raises(cb.UnsupportedExpressionError, match="free symbol c"):
+        cb.sympy_to_casadi([a + S("c")], {a: ca.SX.sym("a")})
+    with pytest.raises(cb.UnsupportedExpressionError, match="non-finite"):
+        cb.sympy_to_casadi([a + sp.zoo], {a: ca.SX.sym("a")})
+
+
+def _count(fn: ca.Function, op: int) -> int:
+    return sum(fn.instruction_id(k) == op for k in range(fn.n_instructions()))
+
+
+@pytest.mark.parametrize("name", ["table6_plus", "rigid_x"])
+def test_shared_subexpressions_stay_shared(name):
+    # sin and cos of phi, theta, psi occur dozens of times in the SymPy tree; memoizing the walk on
+    # the node makes each one CasADi node: three sines and three cosines in f.
+    f = cb.functions(name, compiled=False).f
+    assert (_count(f, ca.OP_SIN), _count(f, ca.OP_COS)) == (3, 3)
+
+
+# -- batch path, RK4 ---------------------------------------------------------------------------
+
+
+def test_batch_broadcasts_a_single_column_and_matches_single_calls():
+    x, u, p, dt = random_points("quat_plus", 5, seed=7)
+    (batched,) = cb.evaluate_batch("quat_plus", "rk4", x, u, OS4, 0.01, compiled=False)
+    fns = cb.functions("quat_plus", compiled=False)
+    for k in range(5):
+        np.testing.assert_array_equal(batched[:, k], fns.rk4(x[:, k], u[:, k], OS4, 0.01).full().ravel())
+    # the quaternion is renormalized after the step
+    np.testing.assert_allclose(np.linalg.norm(batched[3:7], axis=0), 1.0, rtol=0, atol=2e-16)
+
+
+# -- compiled library --------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def compiler():
+    path = cb.find_compiler()
+    if path is None:
+        pytest.skip("no C compiler: install gcc or clang (the SX fallback is tested separately)")
+    return path
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_compiled_and_sx_functions_give_identical_numbers(name, compiler):
+    compiled, sx = cb.functions(name), cb.functions(name, compiled=False)
+    assert compiled.compiled and not sx.compiled
+    assert compiled.library.parent == cb.BUILD_DIR
+    x, u, p, dt = random_points(name, 200, seed=200 + MODEL_NAMES.index(name))
+    for kind in cb.FUNCTION_KINDS:
+        args = (x, u, p, dt) if kind.startswith("rk4") else (x, u, p)
+        fast = cb.evaluate_batch(name, kind, *args)
+        slow = cb.evaluate_batch(name, kind, *args, compiled=False)
+        for a, b in zip(fast, slow):
+            np.testing.assert_array_equal(a, b)  # -ffp-contract=off: bit for bit
+
+
+def test_library_cache_reuses_the_build(tmp_path, compiler, monkeypatch):
+    fns = cb.functions("table6_plus", compiled=False).all()
+    first = cb.build_library(fns, "table6_plus", tmp_path, compiler)
+    stamp = first.stat().st_mtime_ns
+
+    def no_compiling(*args):
+        raise AssertionError("the cached library was rebuilt")
+
+    monkeypatch.setattr(cb, "_compile", no_compiling)
+    second = cb.build_library(fns, "table6_plus", tmp_path, compiler)
+    assert second == first and second.stat().st_mtime_ns == stamp
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".c", ".so"]
+    # A different model is different C, hence a different hash and a new build.
+    with pytest.raises(AssertionError, match="rebuilt"):
+        cb.build_library(cb.functions("table6_x", compiled=False).all(), "table6_x", tmp_path, compiler)
+    assert cb.functions("table6_plus") is cb.functions("table6_plus")  # built once per process
+
+
+def test_without_a_compiler_the_sx_functions_are_used_and_said_once(monkeypatch):
+    monkeypatch.setattr(cb, "find_compiler", lambda: None)
+    cb._warn_no_compiler.cache_clear()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            first = cb.functions.__wrapped__("table6_plus")  # bypass the per-process cache
+            second = cb.functions.__wrapped__("nearhover_plus")
+        assert not first.compiled and not second.compiled
+        assert len(caught) == 1 and "no C compiler" in str(caught[0].message)
+    finally:
+        cb._warn_no_compiler.cache_clear()
