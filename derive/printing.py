@@ -183,7 +183,7 @@ class _PyPrinter(PythonCodePrinter):
     def _print_Integer(self, expr: sp.Integer) -> str:
         return str(int(expr))
 
-    def parenthesize(self, item, level, strict=False):  # noqa: D102 - same contract as the base
+    def parenthesize(self, item, level, strict=False):
         if precedence(item) < level or (not strict and precedence(item) <= level):
             return f"({self._print(item)})"
         return self._print(item)
@@ -250,7 +250,7 @@ def c_literal(value: float | sp.Expr, precision: str) -> str:
 def c_rk4_body(model: Model, precision: str, f_name: str) -> list[str]:
     """Statements of one classical RK4 step in C, calling ``f_name``; renormalizes a quaternion."""
     ctype, _ = PRECISIONS[precision]
-    lit = lambda v: c_literal(v, precision)  # noqa: E731
+    lit = lambda v: c_literal(v, precision)
     n = f"{model.name.upper()}_NX"
     lines = [
         f"{ctype} k1[{n}], k2[{n}], k3[{n}], k4[{n}], xt[{n}];",

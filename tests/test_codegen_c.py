@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import require_tool
-from derive.physics import MODEL_NAMES, build_model
 from reference import compare_with_reference, random_points, special_points
+
+from derive.physics import MODEL_NAMES, build_model
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated" / "c"
@@ -47,17 +47,10 @@ def test_every_file_compiles_warning_free(tmp_path, compiler, package, precision
         assert result.returncode == 0 and result.stderr == "", f"{src.name}:\n{result.stderr}"
 
 
-def _symbols(nm: str, obj: Path) -> tuple[set[str], set[str]]:
-    """(undefined, defined) symbol names of an object file."""
-    out = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout
-    undefined, defined = set(), set()
-    for line in out.splitlines():
-        parts = line.split()
-        if len(parts) == 2 and parts[0] == "U":
-            undefined.add(parts[1])
-        elif len(parts) == 3:
-            defined.add(parts[2])
-    return undefined, defined
+def _undefined_symbols(nm: str, obj: Path) -> set[str]:
+    """Names an object file needs from elsewhere (``nm -u``)."""
+    out = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout
+    return {line.split()[-1] for line in out.splitlines() if line.strip()}
 
 
 def test_float_build_cross_compiles_for_cortex_m4f_without_double_or_heap(tmp_path):
@@ -69,7 +62,7 @@ def test_float_build_cross_compiles_for_cortex_m4f_without_double_or_heap(tmp_pa
             [cc, *CORTEX_M4F, *STRICT, "-Os", "-c", str(src), "-o", str(obj)], capture_output=True, text=True, check=False
         )
         assert result.returncode == 0 and result.stderr == "", f"{src.name}:\n{result.stderr}"
-        undefined, defined = _symbols(nm, obj)
+        undefined = _undefined_symbols(nm, obj)
         forbidden = {s for s in undefined if s.startswith("__aeabi_d") or s in {"malloc", "free", "calloc", "realloc"}}
         assert not forbidden, f"{src.name} needs {sorted(forbidden)}"
         # Only single-precision libm and the compiler's memset (zero-filling Jacobians) are used.

@@ -13,11 +13,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import REQUIRE_TOOLS, require_tool
+from reference import (
+    DT,
+    FUNCTIONS,
+    compare_with_reference,
+    random_points,
+    reference,
+    relative_error,
+    special_points,
+)
+
 from derive.airframes import builtin_airframe
 from derive.physics import MODEL_NAMES, build_model
-from reference import DT, FUNCTIONS, compare_with_reference, random_points, reference, relative_error, special_points
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated" / "python"

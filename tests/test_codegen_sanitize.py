@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import require_tool
+
 from derive.airframes import builtin_airframe
 from derive.physics import MODEL_NAMES, build_model
 
