@@ -4,6 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 NODE_STAMP := node_modules/.installed
+ROOT   ?= .
 
 .PHONY: derive test check-generated lint clean
 
@@ -24,7 +25,7 @@ test: $(STAMP) $(NODE_STAMP)
 	$(PY) -m pytest
 
 check-generated: $(STAMP)
-	$(PY) -m derive check
+	$(PY) -m derive check --root $(ROOT)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check derive tests

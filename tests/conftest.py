@@ -25,3 +25,12 @@ def require_tool(program: str, package: str) -> str:
             pytest.fail(message + " (QUADCOPTER_REQUIRE_TOOLS=1: CI must not skip)")
         pytest.skip(message)
     return path
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--update-golden",
+        action="store_true",
+        default=False,
+        help="write freshly generated files over the committed ones instead of failing on a difference",
+    )

@@ -42,16 +42,34 @@ def test_derive_is_byte_identical_across_hash_seeds(two_derivations):
         assert first[path] == second[path], f"{path} differs between hash seeds"
 
 
-def test_committed_files_match_a_fresh_derivation(two_derivations):
+def test_committed_files_match_a_fresh_derivation(two_derivations, request):
     """The golden-file check: regenerate into a temporary folder, compare with the repository.
 
-    To update the committed files after an intended change, run `make derive` (the update switch).
+    The update switch: ``pytest --update-golden`` (or ``make derive``) writes the fresh files.
     """
     fresh = snapshot(two_derivations[0])
+    if request.config.getoption("--update-golden"):
+        render.write_outputs([render.Output(p, d.decode("utf-8")) for p, d in fresh.items()], ROOT)
+    stale = []
     for path, data in fresh.items():
         committed = ROOT / path
-        assert committed.is_file(), f"{path} is produced but not committed; run `make derive`"
-        assert committed.read_bytes() == data, f"{path} is stale; run `make derive`"
+        if not committed.is_file() or committed.read_bytes() != data:
+            stale.append(path)
+    assert not stale, f"stale or missing committed files {stale}; run `make derive` or pytest --update-golden"
+
+
+def test_make_check_generated_fails_after_a_hand_edit(two_derivations, tmp_path):
+    """The Makefile target itself, pointed at a copy of the generated tree."""
+    root = tmp_path / "copy"
+    for path, data in snapshot(two_derivations[0]).items():
+        (root / path).parent.mkdir(parents=True, exist_ok=True)
+        (root / path).write_bytes(data)
+    make = ["make", "-s", "-C", str(ROOT), "check-generated", f"ROOT={root}"]
+    assert subprocess.run(make, capture_output=True, text=True, check=False).returncode == 0
+    target = root / "generated" / "c" / "table6_plus.c"
+    target.write_text(target.read_text().replace("xdot[0] =", "xdot[0] = 0*", 1))
+    result = subprocess.run(make, capture_output=True, text=True, check=False)
+    assert result.returncode != 0 and "generated/c/table6_plus.c" in result.stderr
 
 
 def test_check_fails_after_a_hand_edit(two_derivations, tmp_path):
