@@ -118,13 +118,12 @@ def _c_functions(model: Model, precision: str) -> list[dict]:
             "temps": [("int" if cond else ctype, name, e) for name, e, cond in printed.temps],
             "body": _c_assignments(printed, zero, sizes),
         })  # fmt: skip
-        if what == "f_and_jacobians":
-            f_ops = print_c(model, "f", precision).ops
-            functions.append({
-                "signature": sigs["rk4"], "doc": docs["rk4"], "ops": f"4 x f ({4 * f_ops}) + {8 * model.nx} for the stages",
-                "loads": (), "temps": (), "body": c_rk4_body(model, precision, f"{fname}_f"),
-            })  # fmt: skip
-    return functions
+    f_ops = functions[0]["ops"]
+    rk4 = {
+        "signature": sigs["rk4"], "doc": docs["rk4"], "ops": f"4 x f ({4 * f_ops}) + {8 * model.nx} for the stages",
+        "loads": (), "temps": (), "body": c_rk4_body(model, precision, f"{fname}_f"),
+    }  # fmt: skip
+    return functions[:3] + [rk4] + functions[3:]
 
 
 def c_outputs(model: Model, airframe: Airframe) -> list[render.Output]:

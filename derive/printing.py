@@ -7,12 +7,14 @@ outputs of that function, computed once and printed for every target.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 
 import sympy as sp
 from sympy.codegen.ast import float32, real
 from sympy.printing.c import C99CodePrinter
+from sympy.printing.codeprinter import CodePrinter
 from sympy.printing.precedence import PRECEDENCE, precedence
 from sympy.printing.pycode import PythonCodePrinter
 
@@ -220,12 +222,14 @@ class Printed:
         return sum(1 for a, _, e in self.outputs if a == array and e == zero)
 
 
-def _printed(model: Model, what: str, printer, zero: str) -> Printed:
+def _printed(model: Model, what: str, make_printer: Callable[[dict[sp.Symbol, str]], CodePrinter]) -> Printed:
+    """Print one kernel: loads of the inputs it uses, its temporaries, every output entry."""
     k = kernel(model, what)
     names = local_names(model)
+    printer = make_printer({s: n[0] for s, n in names.items()})
+    zero = printer.doprint(sp.Float(0))
     used = set().union(*[e.free_symbols for _, e in k.temps], *[e.free_symbols for _, _, e in k.outputs])
     loads = tuple(sorted((names[s] for s in used if s in names), key=lambda n: ("xupU".index(n[1]), n[2])))
-    printer._names = {s: n[0] for s, n in names.items()}
     temps = tuple((str(s), printer.doprint(e), isinstance(e, sp.logic.boolalg.Boolean)) for s, e in k.temps)
     outs = tuple((a, i, printer.doprint(e) if e != 0 else zero) for a, i, e in k.outputs)
     return Printed(loads, temps, outs, k.ops)
@@ -233,13 +237,12 @@ def _printed(model: Model, what: str, printer, zero: str) -> Printed:
 
 def print_c(model: Model, what: str, precision: str) -> Printed:
     """One function printed as C in ``precision`` (``double`` or ``float``)."""
-    printer = _CPrinter({}, precision)
-    return _printed(model, what, printer, printer.doprint(sp.Float(0)))
+    return _printed(model, what, lambda names: _CPrinter(names, precision))
 
 
 def print_python(model: Model, what: str, module: str = "math") -> Printed:
     """One function printed as Python using ``math`` (scalar) or ``numpy`` (vectorized)."""
-    return _printed(model, what, _PyPrinter({}, module), "0.0")
+    return _printed(model, what, lambda names: _PyPrinter(names, module))
 
 
 def c_literal(value: float | sp.Expr, precision: str) -> str:
