@@ -32,3 +32,19 @@ lint: $(STAMP)
 
 clean:
 	rm -rf build .pytest_cache
+
+# The bare-metal example (examples/firmware): the generated float C in a 1 kHz closed loop on a
+# Cortex-M4F in QEMU (mps2-an386). MODEL=<model> picks the plant (default table6_plus).
+FIRMWARE_BUILD ?= build/firmware
+FIRMWARE_MAKE  := $(MAKE) --no-print-directory -C examples/firmware BUILD=$(abspath $(FIRMWARE_BUILD))
+
+.PHONY: firmware firmware-run firmware-size
+
+firmware:
+	@$(FIRMWARE_MAKE) elf
+
+firmware-run:
+	@$(FIRMWARE_MAKE) run
+
+firmware-size:
+	@$(FIRMWARE_MAKE) size

@@ -29,8 +29,9 @@ __all__ = [
 ]
 
 #: Smallest |cos(theta)| the exact Euler-rate map divides by. At theta = +-90 degrees the map
-#: is singular; the models replace cos(theta) by +-COS_THETA_GUARD there so every
-#: implementation returns large but finite, identical numbers instead of dividing by zero.
+#: is singular; where |cos(theta)| is below the guard the models use +COS_THETA_GUARD in its
+#: place (whatever the sign of cos(theta)), so every implementation returns the same large but
+#: finite numbers instead of dividing by zero.
 COS_THETA_GUARD = sp.Rational(1, 10**6)
 
 

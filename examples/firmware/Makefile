@@ -1,0 +1,81 @@
+# The bare-metal flight example: the generated float C in a closed loop on a Cortex-M4F (the QEMU
+# machine mps2-an386), and the same loop in double on the host for comparison.
+#
+#   make -C examples/firmware [MODEL=quat_x] [BUILD=dir] [elf|run|host|size]
+#     elf   $(BUILD)/$(MODEL)/flight.elf (and .map): the firmware
+#     run   run the firmware in QEMU; its log goes to stdout, and a non-zero exit status of the
+#           firmware fails the make ("Error <status>")
+#     host  $(BUILD)/$(MODEL)/flight_host: the same loop in double precision for the host
+#     size  code size and stack use of every generated float function of every model
+# The top-level Makefile's firmware, firmware-run and firmware-size call elf, run and size.
+
+MODEL ?= table6_plus
+HERE  := $(dir $(abspath $(lastword $(MAKEFILE_LIST))))
+BUILD ?= $(abspath $(HERE)../../build/firmware)
+
+# The generated sources, added the way a firmware project adds them.
+include $(abspath $(HERE)../../generated/c)/quadcopter_models.mk
+
+ifeq ($(filter $(MODEL),$(QUADCOPTER_MODELS)),)
+$(error MODEL=$(MODEL) is not one of: $(QUADCOPTER_MODELS))
+endif
+MODEL_UPPER := $(shell echo $(MODEL) | tr a-z A-Z)
+MODEL_DEFS  := -DMODEL=$(MODEL) -DMODEL_UPPER=$(MODEL_UPPER)
+FLIGHT_CFLAGS ?=
+
+WARN := -std=c99 -Wall -Wextra -Wpedantic -Werror -Wconversion -Wdouble-promotion -Wshadow \
+        -Wstrict-prototypes
+
+# Target: Cortex-M4 with its single-precision FPU, hard-float ABI; newlib with semihosting.
+CROSS    ?= arm-none-eabi-
+ARCH     := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
+OPT      ?= -O2
+CFLAGS   := $(ARCH) $(OPT) -g $(WARN) -ffunction-sections -fdata-sections -fno-math-errno \
+            -fstack-usage -I$(QUADCOPTER_MODELS_DIR)
+LDFLAGS  := $(ARCH) -nostartfiles -T $(HERE)mps2_an386.ld -Wl,--gc-sections
+
+# Host: the reference build in double.
+HOST_CC     ?= gcc
+HOST_CFLAGS := -O2 $(WARN) -DFLIGHT_DOUBLE -I$(QUADCOPTER_MODELS_DIR)
+
+QEMU       ?= qemu-system-arm
+QEMU_FLAGS := -M mps2-an386 -nographic -monitor none -semihosting-config enable=on,target=native
+QEMU_TIMEOUT ?= 60
+
+OBJ      := $(BUILD)/obj
+OUT      := $(BUILD)/$(MODEL)
+ELF      := $(OUT)/flight.elf
+HOST     := $(OUT)/flight_host
+GEN_OBJS := $(patsubst $(QUADCOPTER_MODELS_DIR)%.c,$(OBJ)/%.o,$(QUADCOPTER_MODELS_F32_SOURCES))
+
+.PHONY: elf run host size
+elf: $(ELF)
+host: $(HOST)
+
+# Every model is compiled and linked, as QUADCOPTER_MODELS_F32_SOURCES says; --gc-sections keeps
+# only what the loop calls.
+$(ELF): $(OUT)/flight.o $(OBJ)/startup.o $(OBJ)/semihosting.o $(GEN_OBJS) $(HERE)mps2_an386.ld
+	$(CROSS)gcc $(LDFLAGS) -Wl,-Map=$(@:.elf=.map) $(filter %.o,$^) -lm -o $@
+
+$(OUT)/flight.o: $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(MAKEFILE_LIST)
+	@mkdir -p $(@D)
+	$(CROSS)gcc $(CFLAGS) $(MODEL_DEFS) $(FLIGHT_CFLAGS) -c $< -o $@
+
+$(OBJ)/%.o: $(HERE)%.c $(HERE)semihosting.h $(MAKEFILE_LIST)
+	@mkdir -p $(@D)
+	$(CROSS)gcc $(CFLAGS) -c $< -o $@
+
+$(OBJ)/%_f32.o: $(QUADCOPTER_MODELS_DIR)%_f32.c $(QUADCOPTER_MODELS_DIR)%.h $(MAKEFILE_LIST)
+	@mkdir -p $(@D)
+	$(CROSS)gcc $(CFLAGS) -c $< -o $@
+
+$(HOST): $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(MAKEFILE_LIST)
+	@mkdir -p $(@D)
+	$(HOST_CC) $(HOST_CFLAGS) $(MODEL_DEFS) $(FLIGHT_CFLAGS) $(filter %.c,$^) -lm -o $@
+
+run: $(ELF)
+	timeout $(QEMU_TIMEOUT) $(QEMU) $(QEMU_FLAGS) -kernel $<
+
+# Code size from the symbol table (nm -S, decimal), stack use from gcc's -fstack-usage (.su).
+size: $(GEN_OBJS)
+	@$(CROSS)nm -S -t d --defined-only $(GEN_OBJS) | awk -f $(HERE)size_table.awk - $(GEN_OBJS:.o=.su)

@@ -1,0 +1,195 @@
+"""The generated float C in bare-metal firmware: a 1 kHz closed loop on a Cortex-M4F in QEMU.
+
+examples/firmware/flight.c flies every model through an altitude, a yaw and a roll step, in float on
+the QEMU machine mps2-an386 and in double on the host. The two logs must agree within a bound on float
+round-off growth:
+
+    |x_float(t_N) - x_double(t_N)| <= N u max|x| + 1 log unit
+
+with u = 2**-24 (float unit round-off), N = 4000 steps and max|x| the largest magnitude of the
+quantity's kind over the run (positions in m, angles in rad; they share errors through the rotation).
+Each step rounds every state once as the RK4 increment is added (<= u |x|); the increment's own
+evaluation errors, a few hundred roundings of dt f, reach the same order when summed over the run.
+The stable closed loop keeps these from growing faster than linearly, so the worst case adds N of
+them. The log holds micro-units rounded to integers: 1 unit between the builds. The measured
+deviation is ~50 times below this bound (the largest: position steps smaller than half a float ulp
+of |Z| = 1.5 m are lost on the target, about 9 um in all).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REQUIRE_TOOLS, require_tool
+
+from derive.physics import MODEL_NAMES
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLE = ROOT / "examples" / "firmware"
+CORTEX_M4F = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
+FUNCTIONS = ["f", "jacobians", "f_and_jacobians", "rk4", "mixer", "allocate"]
+
+STEPS = 4000  # flight.c: FLIGHT_STEPS, 4 s at 1 kHz
+LOG_ROWS = STEPS // 50 + 1  # one row every 50 ms, both ends included
+UNIT_ROUNDOFF = 2.0**-24  # float
+LOG_UNIT = 1e-6  # the log's micro-units
+POSITIONS, ANGLES = slice(1, 4), slice(4, 7)  # log columns: t, X, Y, Z, phi, theta, psi
+
+HEAP = {"malloc", "free", "calloc", "realloc", "sbrk"}
+HEAP |= {f"_{name}" for name in HEAP} | {f"_{name}_r" for name in HEAP}  # newlib's internal names
+# Software double: the AEABI helpers (__aeabi_dadd, __aeabi_f2d, __aeabi_i2d, ...) and the libgcc names
+# they alias (__adddf3, __extendsfdf2, __fixdfsi, ...).
+SOFT_DOUBLE = re.compile(r"__aeabi_d\w*|__aeabi_\w+2d|__\w*df\w*")
+
+
+def _require_toolchain() -> None:
+    for program, package in [
+        ("make", "make"), ("gcc", "gcc"), ("arm-none-eabi-gcc", "gcc-arm-none-eabi"),
+        ("arm-none-eabi-nm", "binutils-arm-none-eabi"), ("qemu-system-arm", "qemu-system-arm"),
+    ]:  # fmt: skip
+        require_tool(program, package)
+    query = ["arm-none-eabi-gcc", *CORTEX_M4F, "-print-file-name=libc.a"]
+    libc = subprocess.run(query, capture_output=True, text=True, check=True).stdout.strip()
+    if not Path(libc).is_absolute():  # gcc echoes the bare name when it finds no such file
+        message = "newlib for arm-none-eabi not found: install the Debian package libnewlib-arm-none-eabi"
+        if REQUIRE_TOOLS:
+            pytest.fail(message + " (QUADCOPTER_REQUIRE_TOOLS=1: CI must not skip)")
+        pytest.skip(message)
+
+
+def _make(*args: str, cwd: Path = ROOT, check: bool = True) -> subprocess.CompletedProcess:
+    """Run make without the variables of a make that may be running this test suite."""
+    env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
+    result = subprocess.run(
+        ["make", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120, check=False
+    )
+    if check:
+        assert result.returncode == 0, f"make {' '.join(args)}:\n{result.stdout}\n{result.stderr}"
+    return result
+
+
+def parse_log(stdout: str) -> tuple[np.ndarray, int | None]:
+    """(rows of t (s), X, Y, Z (m), phi, theta, psi (rad); the status line's value) of a flight log."""
+    rows, status = [], None
+    for line in stdout.splitlines():
+        if re.fullmatch(r"-?\d+( -?\d+){6}", line):
+            rows.append([int(v) for v in line.split()])
+        elif match := re.fullmatch(r"# status (\d+)", line):
+            status = int(match[1])
+    return np.array(rows, dtype=float) * np.array([1e-3] + [LOG_UNIT] * 6), status
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory) -> Path:
+    """One build folder for the module; make keeps the shared objects between models."""
+    _require_toolchain()
+    return tmp_path_factory.mktemp("firmware")
+
+
+@pytest.fixture(scope="module")
+def flights(build):
+    """Per model: (QEMU log, exit status, host log, host exit status, ELF), computed on first use."""
+    cache = {}
+
+    def flight(model: str):
+        if model not in cache:
+            qemu = _make("firmware-run", f"MODEL={model}", f"FIRMWARE_BUILD={build}", check=False)
+            _make("-C", str(EXAMPLE), "host", f"MODEL={model}", f"BUILD={build}")
+            exe = build / model / "flight_host"
+            host = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60, check=False)
+            cache[model] = (qemu, host, build / model / "flight.elf")
+        return cache[model]
+
+    return flight
+
+
+def test_firmware_builds_runs_in_qemu_and_exits_cleanly(build):
+    _make("firmware", f"FIRMWARE_BUILD={build}")  # the default model, table6_plus
+    elf = build / "table6_plus" / "flight.elf"
+    assert elf.is_file() and (build / "table6_plus" / "flight.map").is_file()
+    run = _make("firmware-run", f"FIRMWARE_BUILD={build}")
+    assert "fault" not in run.stderr, run.stderr
+    assert "# flight table6_plus float" in run.stdout
+    log, status = parse_log(run.stdout)
+    assert status == 0 and log.shape == (LOG_ROWS, 7)
+    np.testing.assert_array_equal(log[:, 0], np.arange(LOG_ROWS) * 50 * 1e-3)
+    # The flight happened: altitude 1 m -> 1.5 m (NED: Z = -altitude), yaw 10 deg, a sideways drift.
+    assert log[0, 3] == pytest.approx(-1.0) and log[-1, 3] == pytest.approx(-1.5, abs=0.01)
+    assert log[:, 4].max() == pytest.approx(np.radians(10), abs=0.01)
+    assert log[-1, 6] == pytest.approx(np.radians(10), abs=1e-3)
+    assert np.hypot(log[-1, 1], log[-1, 2]) > 1.0
+
+
+def test_failing_flight_status_comes_back_through_qemu_and_make(tmp_path):
+    _require_toolchain()
+    # Stopped at 0.6 s the altitude step cannot be complete: flight.c's FLIGHT_ALTITUDE_OFF, 5.
+    run = _make("firmware-run", "FLIGHT_CFLAGS=-DFLIGHT_STEPS=600", f"FIRMWARE_BUILD={tmp_path}", check=False)
+    assert parse_log(run.stdout)[1] == 5
+    assert run.returncode != 0 and re.search(r"\] Error 5$", run.stderr, re.MULTILINE), run.stderr
+
+
+@pytest.mark.parametrize("model", MODEL_NAMES)
+def test_qemu_float_trajectory_matches_host_double(flights, model):
+    qemu, host, _ = flights(model)
+    assert qemu.returncode == 0 and host.returncode == 0, qemu.stdout + qemu.stderr + host.stdout
+    target, target_status = parse_log(qemu.stdout)
+    reference, reference_status = parse_log(host.stdout)
+    assert target_status == reference_status == 0
+    assert target.shape == reference.shape == (LOG_ROWS, 7)
+    np.testing.assert_array_equal(target[:, 0], reference[:, 0])
+    for kind, cols in [("position (m)", POSITIONS), ("angle (rad)", ANGLES)]:
+        scale = np.abs(reference[:, cols]).max()
+        tolerance = STEPS * UNIT_ROUNDOFF * scale + LOG_UNIT
+        deviation = np.abs(target[:, cols] - reference[:, cols]).max()
+        print(f"{model} {kind}: max |float - double| {deviation:.1e}, bound {tolerance:.1e}")
+        assert deviation <= tolerance, f"{model} {kind}: {deviation:.3e} > {tolerance:.3e}"
+
+
+def _symbols(path: Path) -> set[str]:
+    out = subprocess.run(["arm-none-eabi-nm", str(path)], capture_output=True, text=True, check=True).stdout
+    return {line.split()[-1] for line in out.splitlines() if line.strip()}
+
+
+def _forbidden(symbols: set[str]) -> list[str]:
+    return sorted(s for s in symbols if s in HEAP or SOFT_DOUBLE.fullmatch(s))
+
+
+@pytest.mark.parametrize("model", MODEL_NAMES)
+def test_linked_firmware_has_no_heap_and_no_software_double(flights, model):
+    _, _, elf = flights(model)
+    symbols = _symbols(elf)
+    assert {f"{model}_f32_rk4", f"{model}_f32_allocate", "Reset_Handler"} <= symbols  # the right image
+    assert _forbidden(symbols) == []
+
+
+def test_symbol_check_sees_heap_and_software_double(tmp_path):
+    """Guards the test above against a check that could never fire."""
+    _require_toolchain()
+    src = tmp_path / "bad.c"
+    src.write_text(
+        "#include <stdlib.h>\n"
+        "void *get(void) { return malloc(8); }\n"
+        "void put(void *p) { free(p); }\n"
+        "double thrice(float x) { return 3.0 * x; }\n"
+    )
+    obj = tmp_path / "bad.o"
+    subprocess.run(["arm-none-eabi-gcc", *CORTEX_M4F, "-O2", "-c", str(src), "-o", str(obj)], check=True)
+    assert {"malloc", "free", "__aeabi_f2d", "__aeabi_dmul"} <= set(_forbidden(_symbols(obj)))
+
+
+def test_firmware_size_lists_code_and_stack_of_every_function(build):
+    table = _make("firmware-size", f"FIRMWARE_BUILD={build}").stdout
+    rows = {}
+    for line in table.splitlines():
+        if match := re.fullmatch(r"(\w+)\s+(\d+)\s+(\d+) (static|dynamic|bounded)\S*", line):
+            rows[match[1]] = (int(match[2]), int(match[3]))
+    for model in MODEL_NAMES:
+        for what in FUNCTIONS:
+            code, stack = rows[f"{model}_f32_{what}"]
+            assert code > 0 and 0 <= stack < 1024, (model, what, code, stack)
+    assert len(rows) == len(MODEL_NAMES) * len(FUNCTIONS)
