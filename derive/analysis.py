@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -24,6 +25,9 @@ import scipy.linalg
 
 from derive.casadi_backend import model_functions
 from derive.model import Model
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = [
     "RATE_CORRESPONDENCE",
@@ -157,7 +161,7 @@ def _initial_guess(model: Model, p: np.ndarray, speed: float, heading: float) ->
     # R e3 = (cos(phi) sin(theta), -sin(phi), cos(phi) cos(theta)) in the yawed frame.
     theta = math.atan2(d[0], d[2])
     phi = math.asin(np.clip(-d[1] / thrust, -1, 1))
-    return np.array([phi, theta, *[math.sqrt(thrust / (4 * b))] * 4])
+    return np.array([phi, theta, *[math.sqrt(thrust / (4 * b))] * 4])  # U1 = b (O1^2 + ... + O4^2)
 
 
 def _solve_trim(model: Model, p: np.ndarray, speed: float, heading: float) -> tuple[np.ndarray, np.ndarray]:
@@ -268,9 +272,11 @@ def trim(
     return op
 
 
-def hover(model: Model, p: Sequence[float], heading: float = 0.0, **kwargs: float | None) -> OperatingPoint:
+def hover(
+    model: Model, p: Sequence[float], heading: float = 0.0, *, max_rotor_speed: float | None = None
+) -> OperatingPoint:
     """The hover trim (zero ground speed) at yaw ``heading``; see :func:`trim`."""
-    return trim(model, p, 0.0, heading, **kwargs)
+    return trim(model, p, 0.0, heading, max_rotor_speed=max_rotor_speed)
 
 
 # -- linearization ----------------------------------------------------------------------------
@@ -307,7 +313,7 @@ def linearize(
     return Linearization(model.name, *names, x0, u0, A, B, C, D, dt, Ad, Bd)
 
 
-def to_statespace(lin: Linearization, discrete: bool = False):
+def to_statespace(lin: Linearization, discrete: bool = False) -> control.StateSpace:
     """A python-control ``StateSpace`` with named signals (imported lazily: control is a test extra).
 
     Without model outputs the system outputs the full state (``C = I``, ``D = 0``). ``discrete``
@@ -454,7 +460,8 @@ def format_comparison(c: Comparison) -> str:
     if not c.differences:
         lines.append(f"A and B are identical ({tolerance} nowhere)")
         return "\n".join(lines)
-    lines.append(f"{len(c.differences)} entries of A, B differ ({tolerance}):")
+    count = len(c.differences)
+    lines.append(f"A, B differ in {count} {'entry' if count == 1 else 'entries'} ({tolerance}):")
     label_width = max(len(d.label) for d in c.differences)
     lines.append(f"  {'entry':<{label_width}}  {a:>{max(width, 14)}}  {b:>{max(width, 14)}}")
     lines += [

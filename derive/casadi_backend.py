@@ -13,6 +13,10 @@ function                  inputs               outputs
 ``<model>_outputs``       x, u, p              y, C = dy/dx, D = dy/du (only when the model has outputs)
 ========================  ===================  ====================================================
 
+and for each of the first four a block ``<model>_<what>_block64`` taking 64 stacked columns
+(x: NX x 64, ...), whose generated C loops over the function. Every output is dense (a Jacobian's
+structural zeros are written as zeros), so results land in numpy arrays as they are.
+
 The SymPy expression tree is walked node by node into CasADi ``SX`` (no strings, no ``eval``); the
 walk is memoized on the SymPy node, so a sub-expression that occurs many times becomes one shared
 ``SX`` node. Jacobians come from CasADi's algorithmic differentiation of that graph.
@@ -23,8 +27,8 @@ it into a shared library named by a hash of its content in :data:`BUILD_DIR`, an
 compiler the ``SX`` functions are used instead, with one warning per process.
 
 Calling a CasADi function with numpy arrays costs more in argument conversion than the evaluation
-of these small models (REFERENCE.md section 5); :func:`evaluate_batch` evaluates N states per call
-through a mapped function taking NX x N matrices.
+of these small models (REFERENCE.md section 5). :func:`evaluate_batch` evaluates N states per call:
+it maps the compiled blocks over N / 64 blocks and hands the numpy arrays over as raw buffers.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ import subprocess
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from functools import cache, reduce
+from functools import cache, lru_cache, reduce
 from pathlib import Path
 
 import casadi as ca
@@ -48,6 +52,7 @@ from derive.model import Model
 from derive.physics import build_model
 
 __all__ = [
+    "BATCH_BLOCK",
     "BUILD_DIR",
     "CFLAGS",
     "FUNCTION_KINDS",
@@ -73,6 +78,9 @@ BUILD_DIR = Path(__file__).resolve().parent.parent / "build" / "casadi"
 CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off")
 #: The functions every model has, in the order of :class:`ModelFunctions`' fields.
 FUNCTION_KINDS = ("f", "jacobians", "rk4", "rk4_jacobians")
+#: Columns per compiled block. Mapping a compiled function column by column costs ~150 ns of CasADi
+#: overhead per call, more than f itself; a block pays it once per 64 states.
+BATCH_BLOCK = 64
 
 
 class UnsupportedExpressionError(TypeError):
@@ -194,6 +202,7 @@ class ModelFunctions:
     ----------
     name : the model's name, the prefix of every function name.
     f, jacobians, rk4, rk4_jacobians : the functions listed in the module docstring.
+    blocks : the same four, each mapped over :data:`BATCH_BLOCK` columns.
     outputs : ``(x, u, p) -> (y, C, D)``, or None when the model has no outputs.
     library : the shared library the functions were loaded from; None for ``SX`` functions.
     """
@@ -203,6 +212,7 @@ class ModelFunctions:
     jacobians: ca.Function
     rk4: ca.Function
     rk4_jacobians: ca.Function
+    blocks: tuple[ca.Function, ...]
     outputs: ca.Function | None = None
     library: Path | None = None
 
@@ -211,10 +221,17 @@ class ModelFunctions:
         """True when the functions run compiled C (``casadi.external``), False for ``SX``."""
         return self.library is not None
 
+    def single(self) -> tuple[ca.Function, ...]:
+        """The four functions of :data:`FUNCTION_KINDS`, in that order."""
+        return tuple(getattr(self, kind) for kind in FUNCTION_KINDS)
+
+    def block(self, kind: str) -> ca.Function:
+        """The block of ``kind``: the function mapped over :data:`BATCH_BLOCK` columns."""
+        return self.blocks[FUNCTION_KINDS.index(kind)]
+
     def all(self) -> tuple[ca.Function, ...]:
-        """Every function, outputs last when present."""
-        every = tuple(getattr(self, kind) for kind in FUNCTION_KINDS)
-        return every + ((self.outputs,) if self.outputs is not None else ())
+        """Every function: the four, their blocks, then the outputs when present."""
+        return self.single() + self.blocks + ((self.outputs,) if self.outputs is not None else ())
 
 
 def rk4_step(
@@ -234,9 +251,10 @@ def rk4_step(
         return x_next
     rows = list(unit_quaternion)
     q = x_next[rows]
+    norm = ca.norm_2(q)
     parts = [x_next[i] for i in range(x.shape[0])]
     for j, i in enumerate(rows):
-        parts[i] = q[j] / ca.norm_2(q)
+        parts[i] = q[j] / norm
     return ca.vertcat(*parts)
 
 
@@ -248,11 +266,16 @@ def _symbols(model: Model) -> tuple[ca.SX, ca.SX, ca.SX, dict[sp.Symbol, ca.SX]]
     return x, u, p, table
 
 
+def _dense_jacobian(expr: ca.SX, wrt: ca.SX) -> ca.SX:
+    """``d expr / d wrt`` with its structural zeros stored: callers get plain dense matrices."""
+    return ca.densify(ca.jacobian(expr, wrt))
+
+
 def _output_function(model: Model, x: ca.SX, u: ca.SX, p: ca.SX, table: dict) -> ca.Function | None:
     if model.ny == 0:
         return None
     y = ca.vertcat(*sympy_to_casadi(model.outputs_eq, table))
-    C, D = ca.jacobian(y, x), ca.jacobian(y, u)
+    C, D = _dense_jacobian(y, x), _dense_jacobian(y, u)
     return ca.Function(f"{model.name}_outputs", [x, u, p], [y, C, D], ["x", "u", "p"], ["y", "C", "D"])
 
 
@@ -265,7 +288,7 @@ def build_functions(model: Model) -> ModelFunctions:
     jac = ca.Function(
         f"{model.name}_jacobians",
         [x, u, p],
-        [ca.jacobian(xdot, x), ca.jacobian(xdot, u)],
+        [_dense_jacobian(xdot, x), _dense_jacobian(xdot, u)],
         ["x", "u", "p"],
         ["A", "B"],
     )
@@ -274,11 +297,13 @@ def build_functions(model: Model) -> ModelFunctions:
     rk4_jac = ca.Function(
         f"{model.name}_rk4_jacobians",
         [x, u, p, dt],
-        [ca.jacobian(x_next, x), ca.jacobian(x_next, u)],
+        [_dense_jacobian(x_next, x), _dense_jacobian(x_next, u)],
         ["x", "u", "p", "dt"],
         ["A_d", "B_d"],
     )
-    return ModelFunctions(model.name, f, jac, rk4, rk4_jac, _output_function(model, x, u, p, table))
+    single = (f, jac, rk4, rk4_jac)
+    blocks = tuple(fn.map(f"{fn.name()}_block{BATCH_BLOCK}", "serial", BATCH_BLOCK, [], []) for fn in single)
+    return ModelFunctions(model.name, *single, blocks, _output_function(model, x, u, p, table))
 
 
 # -- the compiled-library cache ---------------------------------------------------------------
@@ -332,8 +357,9 @@ def build_library(fns: Sequence[ca.Function], stem: str, build_dir: Path, compil
 def load_library(sx: ModelFunctions, library: Path) -> ModelFunctions:
     """The same functions, loaded from ``library`` with ``casadi.external``."""
     loaded = [ca.external(fn.name(), str(library)) for fn in sx.all()]
-    outputs = loaded[len(FUNCTION_KINDS)] if sx.outputs is not None else None
-    return ModelFunctions(sx.name, *loaded[: len(FUNCTION_KINDS)], outputs=outputs, library=library)
+    k = len(FUNCTION_KINDS)
+    outputs = loaded[2 * k] if sx.outputs is not None else None
+    return ModelFunctions(sx.name, *loaded[:k], tuple(loaded[k : 2 * k]), outputs, library)
 
 
 @cache
@@ -378,37 +404,84 @@ def model_functions(model: Model) -> ModelFunctions:
 # -- many states per call ---------------------------------------------------------------------
 
 
-@cache
+@lru_cache(maxsize=256)  # bounded: callers may use many different N
 def batch(name: str, kind: str, n: int, *, compiled: bool = True) -> ca.Function:
-    """``functions(name).<kind>`` mapped over ``n`` columns: inputs NX x n (a single column broadcasts)."""
+    """``functions(name).<kind>`` over ``n`` stacked columns (x: NX x n, u: NU x n, p: NP x n, dt: 1 x n).
+
+    A multiple of :data:`BATCH_BLOCK` maps the block; any other ``n`` maps the single function.
+    """
     if kind not in FUNCTION_KINDS:
         raise ValueError(f"unknown function kind {kind!r}; choose from {FUNCTION_KINDS}")
-    return getattr(functions(name, compiled=compiled), kind).map(n)
+    fns = functions(name, compiled=compiled)
+    if n % BATCH_BLOCK == 0:
+        return fns.block(kind).map(n // BATCH_BLOCK)
+    return getattr(fns, kind).map(n)
 
 
-def evaluate_batch(name: str, kind: str, *args: np.ndarray, compiled: bool = True) -> list[np.ndarray]:
-    """Evaluate ``functions(name).<kind>`` at N points in one call.
+@cache
+def _shapes(name: str, kind: str, compiled: bool) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
+    """Rows of each input and (rows, cols) of each output of one point, asked of CasADi once."""
+    fn = getattr(functions(name, compiled=compiled), kind)
+    return tuple(fn.size1_in(i) for i in range(fn.n_in())), tuple(fn.size_out(i) for i in range(fn.n_out()))
+
+
+def _stacked(a: np.ndarray, n: int, padded: int) -> np.ndarray:
+    """The columns of ``a`` as C-order rows, which is CasADi's column-major stack of columns.
+
+    One column is repeated for every point; columns past ``n`` repeat the last (their results
+    are dropped).
+    """
+    out = np.empty((padded, a.shape[0]))
+    out[:n] = a.T
+    out[n:] = a[:, -1]
+    return out
+
+
+def _unpack(flat: np.ndarray, rows: int, cols: int, n: int) -> np.ndarray:
+    """The first ``n`` points of one dense output -> ROWS x n (vectors) or n x ROWS x COLS (matrices)."""
+    points = flat.reshape(-1, cols, rows)[:n].transpose(0, 2, 1)  # each point is column-major
+    return points[:, :, 0].T if cols == 1 else points
+
+
+def evaluate_batch(
+    name: str, kind: str, *args: np.ndarray | float, compiled: bool = True
+) -> list[np.ndarray]:
+    """Evaluate ``functions(name).<kind>`` at N points in one call, without CasADi's numpy conversion.
+
+    The inputs are copied once into column stacks padded to a multiple of :data:`BATCH_BLOCK` (for
+    N of at least one block) and handed to the mapped function as raw buffers
+    (``Function.buffer``); CasADi converting numpy arguments would cost far more than evaluating
+    these models (REFERENCE.md section 5).
 
     Parameters
     ----------
     name : a built-in model name.
     kind : one of :data:`FUNCTION_KINDS`.
-    *args : the function's inputs as arrays with N columns (x: NX x N, u: NU x N, p: NP x N, dt: 1 x N);
-        an input with one column (or a scalar dt) is used for every point.
+    *args : the function's inputs with N columns (x: NX x N, u: NU x N, p: NP x N, dt: N values);
+        an input given once (one column, or a scalar dt) is used for every point.
+    compiled : use the compiled library (see :func:`functions`) or the ``SX`` functions.
 
     Returns
     -------
     list of numpy.ndarray
         Vector outputs as ROWS x N arrays (like the inputs); matrix outputs as N x ROWS x COLS.
     """
-    single = getattr(functions(name, compiled=compiled), kind)
-    arrays = [np.asarray(a, dtype=float).reshape(single.size1_in(i), -1) for i, a in enumerate(args)]
+    rows_in, sizes_out = _shapes(name, kind, compiled)
+    arrays = [np.asarray(a, dtype=float).reshape(rows, -1) for rows, a in zip(rows_in, args, strict=True)]
     n = max(a.shape[1] for a in arrays)
-    fn = batch(name, kind, n, compiled=compiled)
-    results = fn.call([ca.DM(a) for a in arrays])
-    shaped = []
-    for i, out in enumerate(results):
-        rows, cols = fn.size_out(i)[0], fn.size_out(i)[1] // n
-        dense = np.asarray(out.full())
-        shaped.append(dense if cols == 1 else dense.reshape(rows, n, cols).transpose(1, 0, 2))
-    return shaped
+    if n == 0:
+        raise ValueError(f"{name}_{kind}: no points to evaluate")
+    wrong = [i for i, a in enumerate(arrays) if a.shape[1] not in (1, n)]
+    if wrong:
+        raise ValueError(f"{name}_{kind}: input(s) {wrong} must have {n} columns (or one, shared by all)")
+    padded = n if n < BATCH_BLOCK else -(-n // BATCH_BLOCK) * BATCH_BLOCK
+    fn = batch(name, kind, padded, compiled=compiled)
+    inputs = [_stacked(a, n, padded) for a in arrays]
+    outputs = [np.empty(padded * rows * cols) for rows, cols in sizes_out]
+    buffer, evaluate = fn.buffer()
+    for i, a in enumerate(inputs):
+        buffer.set_arg(i, memoryview(a))
+    for i, out in enumerate(outputs):
+        buffer.set_res(i, memoryview(out))
+    evaluate()
+    return [_unpack(out, rows, cols, n) for out, (rows, cols) in zip(outputs, sizes_out)]

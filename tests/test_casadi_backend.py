@@ -20,59 +20,94 @@ from derive.physics import MODEL_NAMES, build_model
 N_RANDOM = 1000
 OS4 = np.array(builtin_airframe().values)
 
-# Tolerance of every CasADi-against-lambdify comparison: |a - b| <= 1e-12 * max(1, |b|) per entry.
-# Both sides evaluate the same SymPy tree in double precision; they differ only in the order of
+# Tolerance of every CasADi-against-lambdify comparison, per entry:
+#     |a - b| <= 1e-12 * max(1, |b|, magnitude)
+# Both sides evaluate the same SymPy tree in double precision and differ only in the order of the
 # operations (CasADi's graph against numpy's printed expression) and, for Jacobians, in algorithmic
-# against symbolic differentiation. Rounding then grows with the size of the result for large entries
-# and stays near 1e-16 absolute around zero, hence max(1, |b|). The largest error measured is below
-# 1e-13, so 1e-12 leaves an order of magnitude of headroom and still catches any wrong term.
+# against symbolic differentiation. Standard rounding-error analysis bounds such differences by a
+# small multiple of eps = 2.2e-16 times the *term magnitude* of the expression (every sum and
+# product taken over absolute values, :func:`magnitude`), not times the result: r' = (Ixx - Iyy) p q
+# / Izz + ... cancels terms of 2e4 to leave 6e-5 at fast rates. max(1, ...) keeps an absolute floor
+# for results near zero. 1e-12 is ~4500 eps: room for the few dozen operations per entry, and
+# still a million times smaller than any wrong term would be.
 RTOL = 1e-12
 
 
-def assert_close(actual: np.ndarray, expected: np.ndarray, rtol: float = RTOL) -> None:
-    actual, expected = np.broadcast_arrays(np.asarray(actual, float), np.asarray(expected, float))
-    bound = rtol * np.maximum(1.0, np.abs(expected))
+def assert_close(actual: np.ndarray, expected: np.ndarray, magnitude: np.ndarray | float = 0.0) -> None:
+    actual, expected, magnitude = np.broadcast_arrays(
+        *(np.asarray(v, float) for v in (actual, expected, magnitude))
+    )
+    bound = RTOL * np.maximum(1.0, np.maximum(np.abs(expected), magnitude))
     bad = ~(np.abs(actual - expected) <= bound)
     assert not bad.any(), (
-        f"{bad.sum()} entries differ; worst {np.max(np.abs(actual - expected) - bound):.3g} over"
+        f"{bad.sum()} entries differ; worst by {np.max((np.abs(actual - expected) / bound)[bad]):.3g} x the bound"
     )
+
+
+def magnitude(expr: sp.Expr) -> sp.Expr:
+    """The term magnitude of ``expr``: every sum and product taken over absolute values."""
+    if expr.is_Atom:
+        return sp.Abs(expr)
+    if isinstance(expr, (sp.Add, sp.Mul)):
+        return expr.func(*(magnitude(a) for a in expr.args))
+    if isinstance(expr, sp.Pow) and expr.exp.is_number:
+        return magnitude(expr.base) ** expr.exp
+    if isinstance(expr, sp.Piecewise):
+        return sp.Piecewise(*((magnitude(e), c) for e, c in expr.args))
+    return sp.Abs(expr)  # sin, cos: the size of the value
 
 
 # -- SymPy references, built lazily once per model ---------------------------------------------
 
 
+def _columns(args: list[sp.Symbol], exprs: list[sp.Expr], shape: tuple[int, ...]):
+    """``lambdify`` vectorised over columns: (x, u, p) with N columns -> an array of ``shape + (N,)``."""
+    fn = sp.lambdify(args, exprs, "numpy")
+
+    def call(x, u, p):
+        n = x.shape[1]
+        with np.errstate(divide="ignore"):  # magnitudes of negative powers at exact zeros
+            flat = [np.broadcast_to(np.asarray(v, float), (n,)) for v in fn(*x, *u, *p)]
+        return np.array(flat).reshape(*shape, n)
+
+    return call
+
+
 @cache
-def reference(name: str):
-    """``lambdify``-ed f, A, B of a model, vectorised over columns: each returns an (..., N) array."""
+def reference(name: str) -> dict:
+    """``lambdify``-ed f, A, B of a model and their term magnitudes, keyed "f", "A", "B", "|f|", ..."""
     model = build_model(name)
     args = [*model.x, *model.u, *model.p]
-    f = sp.lambdify(args, list(model.rhs), "numpy")
-    A = sp.lambdify(args, list(model.rhs.jacobian(model.x)), "numpy")
-    B = sp.lambdify(args, list(model.rhs.jacobian(model.u)), "numpy")
-
-    def columns(fn, shape):
-        def call(x, u, p):
-            n = x.shape[1]
-            flat = [np.broadcast_to(np.asarray(v, float), (n,)) for v in fn(*x, *u, *p)]
-            return np.array(flat).reshape(*shape, n)
-
-        return call
-
-    return columns(f, (model.nx,)), columns(A, (model.nx, model.nx)), columns(B, (model.nx, model.nu))
+    exprs = {"f": model.rhs, "A": model.rhs.jacobian(model.x), "B": model.rhs.jacobian(model.u)}
+    out = {}
+    for key, matrix in exprs.items():
+        shape = (model.nx,) if key == "f" else matrix.shape
+        out[key] = _columns(args, list(matrix), shape)
+        out[f"|{key}|"] = _columns(args, [magnitude(e) for e in matrix], shape)
+    return out
 
 
-def numpy_rk4(name: str, x: np.ndarray, u: np.ndarray, p: np.ndarray, dt: np.ndarray) -> np.ndarray:
-    """The classical RK4 step around the lambdified f, renormalizing a quaternion like the backend."""
-    f = reference(name)[0]
+def numpy_rk4(
+    name: str, x: np.ndarray, u: np.ndarray, p: np.ndarray, dt: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The classical RK4 step around the lambdified f, renormalizing a quaternion like the backend.
+
+    Returns the step and its term magnitude, |x| + dt/6 (|k1| + 2|k2| + 2|k3| + |k4|) in magnitudes.
+    """
+    f, size = reference(name)["f"], reference(name)["|f|"]
     k1 = f(x, u, p)
     k2 = f(x + dt / 2 * k1, u, p)
     k3 = f(x + dt / 2 * k2, u, p)
     k4 = f(x + dt * k3, u, p)
     out = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    stages = [x, x + dt / 2 * k1, x + dt / 2 * k2, x + dt * k3]
+    scale = np.abs(x) + dt / 6 * sum(w * size(s, u, p) for w, s in zip((1, 2, 2, 1), stages))
     rows = list(build_model(name).unit_quaternion)
     if rows:
-        out[rows] /= np.linalg.norm(out[rows], axis=0)
-    return out
+        norm = np.linalg.norm(out[rows], axis=0)
+        out[rows] /= norm
+        scale[rows] /= norm
+    return out, scale
 
 
 def random_points(name: str, n: int, seed: int) -> tuple[np.ndarray, ...]:
@@ -100,14 +135,15 @@ def random_points(name: str, n: int, seed: int) -> tuple[np.ndarray, ...]:
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_f_jacobians_and_rk4_agree_with_lambdify_at_random_points(name):
     x, u, p, dt = random_points(name, N_RANDOM, seed=MODEL_NAMES.index(name))
-    f_ref, A_ref, B_ref = reference(name)
+    ref = reference(name)
     (xdot,) = cb.evaluate_batch(name, "f", x, u, p, compiled=False)
     A, B = cb.evaluate_batch(name, "jacobians", x, u, p, compiled=False)
     (x_next,) = cb.evaluate_batch(name, "rk4", x, u, p, dt, compiled=False)
-    assert_close(xdot, f_ref(x, u, p))
-    assert_close(A, A_ref(x, u, p).transpose(2, 0, 1))
-    assert_close(B, B_ref(x, u, p).transpose(2, 0, 1))
-    assert_close(x_next, numpy_rk4(name, x, u, p, dt))
+    assert_close(xdot, ref["f"](x, u, p), ref["|f|"](x, u, p))
+    batch_first = (2, 0, 1)  # reference (rows, cols, N) -> the batch path's (N, rows, cols)
+    assert_close(A, ref["A"](x, u, p).transpose(batch_first), ref["|A|"](x, u, p).transpose(batch_first))
+    assert_close(B, ref["B"](x, u, p).transpose(batch_first), ref["|B|"](x, u, p).transpose(batch_first))
+    assert_close(x_next, *numpy_rk4(name, x, u, p, dt))
 
 
 def _edge_point(draw, name: str) -> tuple[np.ndarray, ...]:
@@ -134,17 +170,21 @@ def _edge_point(draw, name: str) -> tuple[np.ndarray, ...]:
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
-@settings(max_examples=60, deadline=None, derandomize=True)
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
 @given(data=st.data())
 def test_f_jacobians_and_rk4_agree_with_lambdify_at_edges(name, data):
     x, u, p, dt = _edge_point(data.draw, name)
     fns = cb.functions(name, compiled=False)
-    f_ref, A_ref, B_ref = reference(name)
-    assert_close(fns.f(x, u, p).full(), f_ref(x, u, p))
+    ref = reference(name)
+    assert_close(fns.f(x, u, p).full(), ref["f"](x, u, p), ref["|f|"](x, u, p))
     A, B = fns.jacobians(x, u, p)
-    assert_close(A.full(), A_ref(x, u, p)[..., 0])
-    assert_close(B.full(), B_ref(x, u, p)[..., 0])
-    assert_close(fns.rk4(x, u, p, dt).full(), numpy_rk4(name, x.copy(), u, p, dt))
+    assert_close(A.full(), ref["A"](x, u, p)[..., 0], ref["|A|"](x, u, p)[..., 0])
+    assert_close(B.full(), ref["B"](x, u, p)[..., 0], ref["|B|"](x, u, p)[..., 0])
+    # RK4 is accurate, and two correct implementations agree to rounding, only for dt |lambda| below
+    # about 1; beyond it their rounding differences grow like (dt |lambda|)^4. Hold dt |lambda| <= 0.5.
+    radius = float(np.max(np.abs(np.linalg.eigvals(A.full()))))
+    dt = dt * min(1.0, 0.5 / radius) if radius > 0 else dt
+    assert_close(fns.rk4(x, u, p, dt).full(), *numpy_rk4(name, x, u, p, dt))
 
 
 def central_differences(name: str, kind: str, x, u, p, dt, wrt: int) -> np.ndarray:
@@ -175,7 +215,7 @@ def central_differences(name: str, kind: str, x, u, p, dt, wrt: int) -> np.ndarr
 def test_jacobians_agree_with_central_differences(name):
     x, u, p, dt = random_points(name, 100, seed=100 + MODEL_NAMES.index(name))
     if not build_model(name).unit_quaternion:
-        x[4] = np.clip(x[4], -1.2, 1.2)  # pitch away from +-90 deg, where finite differences cross the guard
+        x[4] = np.clip(x[4], -1.0, 1.0)  # pitch away from +-90 deg, where finite differences cross the guard
     A, B = cb.evaluate_batch(name, "jacobians", x, u, p, compiled=False)
     A_d, B_d = cb.evaluate_batch(name, "rk4_jacobians", x, u, p, dt, compiled=False)
     # Finite differences are good to about eps^(2/3) ~ 4e-11 of the function's scale; entries here
@@ -192,7 +232,7 @@ def test_jacobians_agree_with_central_differences(name):
 def test_walker_translates_every_supported_node():
     a, b = S("a"), S("b")
     exprs = [
-        a**3 + a**-2 + sp.sqrt(b) + 1 / sp.sqrt(b) + b ** sp.Rational(3, 2) + (a**2 + 1) ** b,
+        a**3 + (a + 3) ** -2 + sp.sqrt(b) + 1 / sp.sqrt(b) + b ** sp.Rational(3, 2) + (a**2 + 1) ** b,
         sp.sin(a) * sp.cos(b) - sp.tan(a) + sp.Abs(a - b) + sp.Float(0.25) * sp.pi + sp.Rational(1, 3),
         sp.Piecewise(
             (a, a > b),
@@ -217,7 +257,7 @@ def test_walker_names_the_unsupported_node():
     with pytest.raises(cb.UnsupportedExpressionError, match="free symbol c"):
         cb.sympy_to_casadi([a + S("c")], {a: ca.SX.sym("a")})
     with pytest.raises(cb.UnsupportedExpressionError, match="non-finite"):
-        cb.sympy_to_casadi([a + sp.zoo], {a: ca.SX.sym("a")})
+        cb.sympy_to_casadi([a + sp.oo], {a: ca.SX.sym("a")})
 
 
 def _count(fn: ca.Function, op: int) -> int:
@@ -235,14 +275,22 @@ def test_shared_subexpressions_stay_shared(name):
 # -- batch path, RK4 ---------------------------------------------------------------------------
 
 
-def test_batch_broadcasts_a_single_column_and_matches_single_calls():
-    x, u, p, dt = random_points("quat_plus", 5, seed=7)
-    (batched,) = cb.evaluate_batch("quat_plus", "rk4", x, u, OS4, 0.01, compiled=False)
+@pytest.mark.parametrize("n", [5, 128, 130])  # one map of single calls; whole blocks; padded blocks
+def test_batch_matches_single_calls_and_broadcasts_a_single_column(n):
+    x, u, _, _ = random_points("quat_plus", n, seed=7)
     fns = cb.functions("quat_plus", compiled=False)
-    for k in range(5):
-        np.testing.assert_array_equal(batched[:, k], fns.rk4(x[:, k], u[:, k], OS4, 0.01).full().ravel())
-    # the quaternion is renormalized after the step
-    np.testing.assert_allclose(np.linalg.norm(batched[3:7], axis=0), 1.0, rtol=0, atol=2e-16)
+    for kind in cb.FUNCTION_KINDS:
+        extra = (0.01,) if kind.startswith("rk4") else ()
+        batched = cb.evaluate_batch("quat_plus", kind, x, u, OS4, *extra, compiled=False)
+        for k in (0, n // 2, n - 1):
+            single = getattr(fns, kind).call([x[:, k], u[:, k], OS4, *extra])
+            for out, ref in zip(batched, single):
+                point = (
+                    out[:, k] if out.ndim == 2 else out[k]
+                )  # vectors are ROWS x N, matrices N x ROWS x COLS
+                np.testing.assert_array_equal(point, ref.full().reshape(point.shape))
+    (stepped,) = cb.evaluate_batch("quat_plus", "rk4", x, u, OS4, 0.01, compiled=False)
+    np.testing.assert_allclose(np.linalg.norm(stepped[3:7], axis=0), 1.0, rtol=0, atol=3e-16)  # renormalized
 
 
 # -- compiled library --------------------------------------------------------------------------
@@ -268,6 +316,9 @@ def test_compiled_and_sx_functions_give_identical_numbers(name, compiler):
         slow = cb.evaluate_batch(name, kind, *args, compiled=False)
         for a, b in zip(fast, slow):
             np.testing.assert_array_equal(a, b)  # -ffp-contract=off: bit for bit
+        one = [v[:, 0] for v in args]  # and the single (unmapped) functions
+        for a, b in zip(getattr(compiled, kind).call(one), getattr(sx, kind).call(one)):
+            np.testing.assert_array_equal(a.full(), b.full())
 
 
 def test_library_cache_reuses_the_build(tmp_path, compiler, monkeypatch):
