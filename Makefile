@@ -48,3 +48,20 @@ firmware-run:
 
 firmware-size:
 	@$(FIRMWARE_MAKE) size
+
+# Benchmarks (docs/benchmarks.md), separate from `make test`. SymForce, the optional group "bench" of
+# pyproject.toml, goes into its own .venv-bench so that .venv, which make derive and make test use,
+# never changes; build products go to build/bench (git-ignored).
+BENCH_VENV  := .venv-bench
+BENCH_STAMP := $(BENCH_VENV)/.installed
+
+.PHONY: bench
+
+$(BENCH_STAMP): pyproject.toml
+	$(PYTHON) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/python -m pip install --quiet --disable-pip-version-check -e '.[bench]'
+	@touch $@
+
+bench: $(STAMP) $(BENCH_STAMP)
+	@mkdir -p build/bench
+	$(PY) -m bench.run --build build/bench --out docs/benchmarks.md

@@ -12,6 +12,7 @@ import sympy as sp
 from conftest import S
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference import magnitude
 
 from derive import casadi_backend as cb
 from derive.airframes import builtin_airframe
@@ -26,7 +27,7 @@ OS4 = np.array(builtin_airframe().values)
 # operations (CasADi's graph against numpy's printed expression) and, for Jacobians, in algorithmic
 # against symbolic differentiation. Standard rounding-error analysis bounds such differences by a
 # small multiple of eps = 2.2e-16 times the *term magnitude* of the expression (every sum and
-# product taken over absolute values, :func:`magnitude`), not times the result: r' = (Ixx - Iyy) p q
+# product taken over absolute values, :func:`reference.magnitude`), not times the result: r' = (Ixx - Iyy) p q
 # / Izz + ... cancels terms of 2e4 to leave 6e-5 at fast rates. max(1, ...) keeps an absolute floor
 # for results near zero. 1e-12 is ~4500 eps: room for the few dozen operations per entry, and
 # still a million times smaller than any wrong term would be.
@@ -42,19 +43,6 @@ def assert_close(actual: np.ndarray, expected: np.ndarray, magnitude: np.ndarray
     assert not bad.any(), (
         f"{bad.sum()} entries differ; worst by {np.max((np.abs(actual - expected) / bound)[bad]):.3g} x the bound"
     )
-
-
-def magnitude(expr: sp.Expr) -> sp.Expr:
-    """The term magnitude of ``expr``: every sum and product taken over absolute values."""
-    if expr.is_Atom:
-        return sp.Abs(expr)
-    if isinstance(expr, (sp.Add, sp.Mul)):
-        return expr.func(*(magnitude(a) for a in expr.args))
-    if isinstance(expr, sp.Pow) and expr.exp.is_number:
-        return magnitude(expr.base) ** expr.exp
-    if isinstance(expr, sp.Piecewise):
-        return sp.Piecewise(*((magnitude(e), c) for e, c in expr.args))
-    return sp.Abs(expr)  # sin, cos: the size of the value
 
 
 # -- SymPy references, built lazily once per model ---------------------------------------------

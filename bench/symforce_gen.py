@@ -1,0 +1,136 @@
+"""SymForce's C++ and Python code for the same equations as ours (run in .venv-bench by ``make bench``).
+
+Usage (bench/run.py calls it)::
+
+    .venv-bench/bin/python -m bench.symforce_gen OUT_DIR MODEL [MODEL ...]
+
+For each model, the SymPy expressions of ``build_model(name).rhs`` and of its Jacobians
+``rhs.jacobian(x)``, ``rhs.jacobian(u)`` (exactly what our printer is given) are walked node by node
+into SymForce's symbolic API (``sf.Symbol`` inputs named like our states, inputs and parameters), and
+``symforce.codegen.Codegen`` generates, with its default settings and its own CSE:
+
+* C++ (``CppConfig(use_maps_for_outputs=True)``): ``<model>_f`` (xdot), ``<model>_jacobians``
+  (``At`` = A^T, ``Bt`` = B^T: Eigen is column-major, so A^T's storage is A row-major, the layout of
+  ours) and ``<model>_f_and_jacobians``; functions templated on Scalar, instantiated for double and
+  float by the harness;
+* Python (``PythonConfig()``): ``<model>_f`` and ``<model>_jacobians`` (A, B as numpy arrays).
+
+SymForce has no RK4: the harness composes one around the C++ ``f``, as ours composes its ``f``.
+``OUT_DIR/manifest.json`` lists the files, function names and SymForce's "Total ops" per function.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import symforce
+
+symforce.set_epsilon_to_symbol()  # our expressions use no epsilon; this only silences the warning
+
+import symforce.symbolic as sf
+import sympy as sp
+from symforce import codegen
+from symforce.values import Values
+
+from derive.physics import build_model
+
+_FUNCTIONS = {sp.sin: sf.sin, sp.cos: sf.cos, sp.Abs: sf.Abs}
+
+
+def to_symforce(expr: sp.Expr, table: dict[sp.Symbol, object]) -> object:
+    """The SymPy expression ``expr`` rebuilt in SymForce's symbolic API; ``table`` maps our symbols."""
+    memo: dict[sp.Basic, object] = dict(table)
+
+    def walk(node: sp.Basic) -> object:
+        if node in memo:
+            return memo[node]
+        if node.is_Integer:
+            out = sf.Integer(int(node))
+        elif node.is_Rational:
+            out = sf.Rational(int(node.p), int(node.q))
+        elif node.is_Float:
+            out = sf.Float(float(node))
+        elif isinstance(node, sp.Add):
+            out = sf.Add(*[walk(a) for a in node.args])
+        elif isinstance(node, sp.Mul):
+            out = sf.Mul(*[walk(a) for a in node.args])
+        elif isinstance(node, sp.Pow):
+            out = sf.Pow(walk(node.base), walk(node.exp))
+        elif type(node) in _FUNCTIONS:
+            out = _FUNCTIONS[type(node)](*[walk(a) for a in node.args])
+        else:
+            raise TypeError(f"symforce_gen: no SymForce translation for {type(node).__name__} ({node})")
+        memo[node] = out
+        return out
+
+    return walk(expr)
+
+
+def _total_ops(path: Path) -> int:
+    match = re.search(r"Total ops: (\d+)", path.read_text(encoding="utf-8"))
+    if match is None:
+        raise RuntimeError(f"symforce_gen: no 'Total ops' comment in {path}")
+    return int(match.group(1))
+
+
+def generate(name: str, out: Path) -> dict:
+    """Generate the C++ and Python functions of one model into ``out``; returns its manifest entry."""
+    model = build_model(name)
+    x = sf.Matrix(model.nx, 1, [sf.Symbol(q.name) for q in model.states])
+    u = sf.Matrix(model.nu, 1, [sf.Symbol(q.name) for q in model.inputs])
+    p = sf.Matrix(model.np, 1, [sf.Symbol(q.name) for q in model.params])
+    table = {s: x[i] for i, s in enumerate(model.x)}
+    table.update({s: u[i] for i, s in enumerate(model.u)})
+    table.update({s: p[i] for i, s in enumerate(model.p)})
+
+    def matrix(m: sp.MatrixBase) -> sf.Matrix:
+        return sf.Matrix(m.shape[0], m.shape[1], [to_symforce(e, table) for e in m])
+
+    f = matrix(model.rhs)
+    A, B = matrix(model.rhs.jacobian(model.x)), matrix(model.rhs.jacobian(model.u))
+    inputs = Values(x=x, u=u, p=p)
+    cpp_outputs = {
+        "f": Values(xdot=f),
+        "jacobians": Values(At=A.T, Bt=B.T),
+        "f_and_jacobians": Values(xdot=f, At=A.T, Bt=B.T),
+    }
+    py_outputs = {"f": Values(xdot=f), "jacobians": Values(A=A, B=B)}
+    entry: dict = {"cpp": {}, "python": {}, "ops": {}}
+    for kind, outputs in cpp_outputs.items():
+        cg = codegen.Codegen(
+            inputs, outputs, codegen.CppConfig(use_maps_for_outputs=True), name=f"{name}_{kind}"
+        )
+        paths = cg.generate_function(output_dir=out / "cpp", skip_directory_nesting=True, namespace="sfbench")
+        header = next(p for p in paths.generated_files if p.suffix == ".h")
+        function = "".join(w.capitalize() for w in f"{name}_{kind}".split("_"))
+        if not re.search(rf"\b{function}\(", header.read_text(encoding="utf-8")):
+            raise RuntimeError(f"symforce_gen: {header} does not define {function}")
+        entry["cpp"][kind] = {"header": str(header), "function": f"sfbench::{function}"}
+        entry["ops"][kind] = _total_ops(header)
+    for kind, outputs in py_outputs.items():
+        cg = codegen.Codegen(inputs, outputs, codegen.PythonConfig(), name=f"{name}_{kind}")
+        paths = cg.generate_function(
+            output_dir=out / "python", skip_directory_nesting=True, namespace="sfbench"
+        )
+        module = next(p for p in paths.generated_files if p.name == f"{name}_{kind}.py")
+        entry["python"][kind] = {"file": str(module), "function": f"{name}_{kind}"}
+    return entry
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) < 2:
+        print(__doc__, file=sys.stderr)
+        return 2
+    out = Path(argv[0]).resolve()
+    manifest = {"symforce": symforce.__version__, "sympy": sp.__version__, "models": {}}
+    for name in argv[1:]:
+        manifest["models"][name] = generate(name, out / name)
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
