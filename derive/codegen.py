@@ -93,10 +93,16 @@ def _signatures(model: Model, ctype: str, fname: str) -> dict[str, str]:
     }
 
 
-def _c_assignments(printed: Printed, zero: str, sizes: dict[str, str]) -> list[str]:
-    """Output stores; arrays with many structural zeros are cleared by a loop first."""
+# How structural zeros are written, per precision: the double build (hosts) stores every entry once,
+# which measured fastest; the float build (microcontrollers) clears arrays with many zeros in a
+# loop first, which keeps table6_plus's f + jacobians + rk4 under 2 KiB on a Cortex-M4F.
+_ZERO_FILL_LOOP = {"double": False, "float": True}
+
+
+def _c_assignments(printed: Printed, zero: str, sizes: dict[str, str], zero_fill_loop: bool) -> list[str]:
+    """Output stores; with ``zero_fill_loop``, arrays with many structural zeros are cleared first."""
     lines = []
-    cleared = {a for a in sizes if printed.zero_count(a, zero) > 8}
+    cleared = {a for a in sizes if zero_fill_loop and printed.zero_count(a, zero) > 8}
     for a in sorted(cleared, key=list(sizes).index):
         lines.append(f"for (int i = 0; i < {sizes[a]}; ++i) {{ {a}[i] = {zero}; }} /* structural zeros */")
     lines += [f"{a}[{i}] = {e};" for a, i, e in printed.outputs if not (a in cleared and e == zero)]
@@ -116,7 +122,7 @@ def _c_functions(model: Model, precision: str) -> list[dict]:
         functions.append({
             "signature": sigs[what], "doc": docs[what], "ops": printed.ops, "loads": printed.loads,
             "temps": [("int" if cond else ctype, name, e) for name, e, cond in printed.temps],
-            "body": _c_assignments(printed, zero, sizes),
+            "body": _c_assignments(printed, zero, sizes, _ZERO_FILL_LOOP[precision]),
         })  # fmt: skip
     f_ops = functions[0]["ops"]
     rk4 = {

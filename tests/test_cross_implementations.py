@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from derive import casadi_backend
-from derive.physics import MODEL_NAMES, build_model
 from reference import DT, compare_with_reference, random_points, reference, relative_error
 from test_codegen_c import PRECISIONS, libraries  # noqa: F401  (the compiled-library fixture)
 from test_codegen_python import load, load_numpy, scalar_evaluator
+
+from derive import casadi_backend
+from derive.physics import MODEL_NAMES, build_model
 
 N = 1000
 
