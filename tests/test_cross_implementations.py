@@ -77,7 +77,7 @@ def test_generated_c_equals_casadi_directly(points, libraries):  # noqa: F811
         for key, value in zip(("f", "A", "B", "rk4"), (f, A, B, x_next)):
             ours[key].append(value)
     mags = {"f": ref["f"][0][1], "A": ref["jacobians"][0][1], "B": ref["jacobians"][1][1], "rk4": ref["rk4"][0][1]}
-    for key in ours:
-        mine = np.stack(ours[key], axis=-1)
+    for key, values in ours.items():
+        mine = np.stack(values, axis=-1)
         # Both are correct to ~1e-15 of the term magnitude, so they agree to twice that.
         assert relative_error(mine, theirs[key], mags[key]).max() <= 2e-12, f"{name} C vs CasADi {key}"
