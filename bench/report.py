@@ -171,10 +171,16 @@ def _target_rows(results: dict) -> tuple[list[str], list[str]]:
             )
             r = m("rk4") / m("rk4", "symforce")
             floor = m("rk4", "floor")
+            ours_rk4 = (
+                "ours computes the terms of u and p once per step and runs four stages of what depends on x"
+                if precision == "double"
+                else "ours calls its f four times (kept small for microcontrollers)"
+            )
             why = (
-                "both RK4s call their f four times with the same stage loops (derive.printing.c_rk4_body), and "
-                "each stage waits for the previous one, so what counts is f's latency rather than the per-call "
-                f"throughput of the `f` column (ours / SymForce's f there: {m('f') / m('f', 'symforce'):.2f})."
+                f"both RK4s use the same stage loops (derive.printing.c_rk4_body); {ours_rk4}, SymForce's is "
+                "composed around its f; each stage waits for the previous one, so what counts is a stage's latency "
+                f"rather than the per-call throughput of the `f` column (ours / SymForce's f there: "
+                f"{m('f') / m('f', 'symforce'):.2f})."
             )
             if floor:
                 share, sf_rk4 = floor / m("rk4", "symforce"), m("rk4", "symforce")
@@ -361,7 +367,8 @@ def markdown(results: dict) -> str:
             "`sf.Symbol` expressions node by node), A^T and B^T as outputs so Eigen's column-major storage is A, B "
             "row-major; templated on Scalar, instantiated for double and float. The wrappers pass the harness's "
             "buffers as `Eigen::Matrix` references without copying (gcc -O2 keeps SymForce's template a separate function, so the wrapper adds one direct call; CasADi's wrappers likewise). **SymForce has no RK4**: the harness composes "
-            "one around SymForce's f with the statements of our own rk4 (`derive.printing.c_rk4_body`)."
+            "one around SymForce's f with the stage loops of our own rk4 (`derive.printing.c_rk4_body`); our double rk4 "
+            "also hoists the terms of u and p out of the stages, our float rk4 calls f four times."
         ),
         (
             "- **floor**: only the model's distinct sin/cos calls, stored (gcc pairs sin and cos of one angle into "

@@ -69,7 +69,8 @@ def _nx_macro(model: Model) -> str:
 
 
 def _rk4(model: Model, prefix: str, precision: str, f_name: str) -> str:
-    body = "\n".join(f"    {line}" for line in c_rk4_body(model, precision, f_name))
+    stage = lambda state, out: f"{f_name}({state}, u, p, {out})"
+    body = "\n".join(f"    {line}" for line in c_rk4_body(model, precision, stage))
     return f"{_signature(f'{prefix}_{model.name}_rk4', 'rk4', precision)}\n{{\n{body}\n}}\n"
 
 

@@ -19,6 +19,7 @@ from derive.printing import (
     print_c,
     print_python,
     python_rk4_body,
+    rk4_hoisting,
 )
 
 __all__ = ["build_fragments", "c_outputs", "python_outputs"]
@@ -120,16 +121,58 @@ def _c_functions(model: Model, precision: str) -> list[dict]:
     for what in _KERNELS:
         printed = print_c(model, what, precision)
         functions.append({
-            "signature": sigs[what], "doc": docs[what], "ops": printed.ops, "loads": printed.loads,
+            "storage": "", "signature": sigs[what], "doc": docs[what], "ops": printed.ops, "loads": printed.loads,
             "temps": [("int" if cond else ctype, name, e) for name, e, cond in printed.temps],
             "body": _c_assignments(printed, zero, sizes, _ZERO_FILL_LOOP[precision]),
         })  # fmt: skip
-    f_ops = functions[0]["ops"]
-    rk4 = {
-        "signature": sigs["rk4"], "doc": docs["rk4"], "ops": f"4 x f ({4 * f_ops}) + {8 * model.nx} for the stages",
-        "loads": (), "temps": (), "body": c_rk4_body(model, precision, f"{fname}_f"),
+    if _HOIST_RK4[precision]:
+        rk4 = _hoisted_rk4(model, precision, fname, sigs["rk4"], docs["rk4"])
+    else:
+        f_ops = functions[0]["ops"]
+        rk4 = [{
+            "storage": "", "signature": sigs["rk4"], "doc": docs["rk4"], "ops": f"4 x f ({4 * f_ops}) + {8 * model.nx} for the stages",
+            "loads": (), "temps": (), "body": c_rk4_body(model, precision, lambda s, k: f"{fname}_f({s}, u, p, {k})"),
+        }]  # fmt: skip
+    return functions[:3] + rk4 + functions[3:]
+
+
+# RK4 per precision: the double build hoists the terms of u and p out of the four stages (they are
+# held over the step), which measured faster on hosts; the float build calls f four times, which
+# keeps the code small on microcontrollers.
+_HOIST_RK4 = {"double": True, "float": False}
+
+
+def _unused_arrays(printed: Printed, arrays: tuple[str, ...]) -> list[str]:
+    used = {array for _, array, _ in printed.loads}
+    return [f"(void){a};" for a in arrays if a not in used]
+
+
+def _hoisted_rk4(model: Model, precision: str, fname: str, signature: str, doc: str) -> list[dict]:
+    """A static stage function of x (and c, the hoisted terms), and the RK4 step around it."""
+    ctype, _ = PRECISIONS[precision]
+    n = model.name.upper()
+    nc = len(rk4_hoisting(model)[0])
+    stage = print_c(model, "rk4_stage", precision)
+    inv = print_c(model, "rk4_invariants", precision)
+    stage_name = f"{fname}_rk4_stage"
+    stage_fn = {
+        "storage": "static ",
+        "signature": (f"{stage_name}(const {ctype} x[{n}_NX], const {ctype} u[{n}_NU], const {ctype} p[{n}_NP], "
+                      f"const {ctype} c[{nc}], {ctype} xdot[{n}_NX])"),
+        "doc": "The state derivative at x with the terms of u and p precomputed in c (one RK4 stage).",
+        "ops": stage.ops, "loads": stage.loads,
+        "temps": [("int" if cond else ctype, name, e) for name, e, cond in stage.temps],
+        "body": _unused_arrays(stage, ("u", "p")) + [f"{a}[{i}] = {e};" for a, i, e in stage.outputs],
     }  # fmt: skip
-    return functions[:3] + [rk4] + functions[3:]
+    body = [f"{ctype} c[{nc}]; /* terms of u and p only: computed once, not in each of the four stages */"]
+    body += [f"{a}[{i}] = {e};" for a, i, e in inv.outputs]
+    body += c_rk4_body(model, precision, lambda s, k: f"{stage_name}({s}, u, p, c, {k})")
+    rk4 = {
+        "storage": "", "signature": signature, "doc": doc, "loads": inv.loads,
+        "ops": f"{inv.ops} once + 4 x {stage.ops} + {8 * model.nx} for the stages",
+        "temps": [("int" if cond else ctype, name, e) for name, e, cond in inv.temps], "body": body,
+    }  # fmt: skip
+    return [stage_fn, rk4]
 
 
 def c_outputs(model: Model, airframe: Airframe) -> list[render.Output]:
@@ -144,7 +187,8 @@ def c_outputs(model: Model, airframe: Airframe) -> list[render.Output]:
     ):
         ctype, suffix = PRECISIONS[precision]
         functions = _c_functions(model, precision)
-        precisions.append({"ctype": ctype, "file": f"{model.name}{suffix}.c", "functions": functions})
+        public = [fn for fn in functions if not fn["storage"]]
+        precisions.append({"ctype": ctype, "file": f"{model.name}{suffix}.c", "functions": public})
         context = {"header": f"{model.name}.h", "ctype": ctype, "precision_note": note, "functions": functions}
         outputs.append(
             render.render(f"generated/c/{model.name}{suffix}.c", "c/model.c.j2", model.name, context, inputs)
@@ -181,6 +225,23 @@ _PY_DOCS = {
 }
 
 
+def _batch_arrays(printed: Printed, columns: dict[str, int]) -> list[dict]:
+    """Numpy outputs: preallocated (zeros when some entries are structural zeros), filled row by row."""
+    arrays: dict[str, list[tuple[int, str]]] = {}
+    for a, i, e in printed.outputs:
+        arrays.setdefault(a, []).append((i, e))
+    out = []
+    for a, entries in arrays.items():
+        cols = columns.get(a)
+        shape = (len(entries) // cols, cols) if cols else (len(entries),)
+        stores = [(f"{i // cols}, {i % cols}" if cols else str(i), e) for i, e in entries if e != "0.0"]
+        out.append({
+            "name": a, "shape": "(" + ", ".join(map(str, shape)) + ",)",
+            "init": "empty" if len(stores) == len(entries) else "zeros", "stores": stores,
+        })  # fmt: skip
+    return out
+
+
 def _python_functions(model: Model, module: str) -> list[dict]:
     columns = {"A": model.nx, "B": model.nu}
     functions = []
@@ -189,10 +250,13 @@ def _python_functions(model: Model, module: str) -> list[dict]:
         arrays: dict[str, list[str]] = {}
         for a, _, e in printed.outputs:
             arrays.setdefault(a, []).append(e)
+        args = _PY_ARGS[what]
         functions.append({
-            "name": what, "args": _PY_ARGS[what], "doc": _PY_DOCS[what], "ops": printed.ops,
+            "name": what, "args": args, "doc": _PY_DOCS[what], "ops": printed.ops,
             "loads": printed.loads, "temps": printed.temps,
             "arrays": [(a, columns.get(a), entries) for a, entries in arrays.items()],
+            "batch_shape": ", ".join(f"{a}[0]" for a in args.split(", ")),
+            "batch_arrays": _batch_arrays(printed, columns),
         })  # fmt: skip
     return functions
 

@@ -13,6 +13,7 @@ from functools import cache
 
 import sympy as sp
 from sympy.codegen.ast import float32, real
+from sympy.functions.elementary.piecewise import ExprCondPair
 from sympy.printing.c import C99CodePrinter
 from sympy.printing.codeprinter import CodePrinter
 from sympy.printing.precedence import PRECEDENCE, precedence
@@ -58,8 +59,52 @@ def _count_ops(exprs) -> int:
     return int(sum(sp.count_ops(e, visual=False) for e in exprs))
 
 
+def _hoist(exprs: list[sp.Expr], varying: set[sp.Symbol]) -> tuple[list[sp.Expr], list[sp.Symbol], list[sp.Expr]]:
+    """Loop-invariant code motion for an integrator step: every largest subexpression free of
+    ``varying`` (the state, which changes from stage to stage) becomes a symbol ``c<k>``.
+
+    Returns the rewritten expressions, the new symbols and what each stands for. Sums and
+    products are split, so ``(a*x)/Ixx`` yields ``c = 1/Ixx`` and ``a*x*c``.
+    """
+    table: dict[sp.Expr, sp.Symbol] = {}
+
+    def invariant(e: sp.Expr) -> sp.Expr:
+        if e.is_Atom or e.is_number:
+            return e
+        if e not in table:
+            table[e] = sp.Symbol(f"c{len(table)}", real=True)
+        return table[e]
+
+    def visit(e: sp.Expr) -> sp.Expr:
+        if isinstance(e, (sp.logic.boolalg.Boolean, ExprCondPair)) or e.is_Atom:
+            return e.func(*[visit(a) for a in e.args]) if e.args else e  # conditions stay in place
+        if not e.free_symbols & varying:
+            return invariant(e)
+        if isinstance(e, (sp.Add, sp.Mul)):
+            fixed = [a for a in e.args if not a.free_symbols & varying]
+            moving = [visit(a) for a in e.args if a.free_symbols & varying]
+            if fixed:
+                moving.append(invariant(fixed[0] if len(fixed) == 1 else e.func(*fixed)))
+            return e.func(*moving)
+        return e.func(*[visit(a) for a in e.args])
+
+    rewritten = [visit(e) for e in exprs]
+    return rewritten, list(table.values()), list(table.keys())
+
+
+@cache
+def rk4_hoisting(model: Model) -> tuple[tuple[sp.Symbol, ...], sp.ImmutableMatrix, sp.ImmutableMatrix]:
+    """f split for an RK4 step with u and p held: (symbols c, their values in u and p, f in x and c)."""
+    rhs = [_numeric_constants_as_floats(e) for e in model.rhs]
+    core, symbols, values = _hoist(rhs, set(model.x))
+    return tuple(symbols), sp.ImmutableMatrix(values), sp.ImmutableMatrix(core)
+
+
 def _outputs_of(model: Model, what: str) -> list[tuple[str, sp.ImmutableMatrix]]:
     """The named output arrays of each generated function, as SymPy matrices (row-major)."""
+    if what in ("rk4_invariants", "rk4_stage"):
+        _, values, core = rk4_hoisting(model)
+        return [("c", values)] if what == "rk4_invariants" else [("xdot", core)]
     jac_x = model.rhs.jacobian(model.x)
     jac_u = model.rhs.jacobian(model.u)
     arrays = {
@@ -74,7 +119,8 @@ def _outputs_of(model: Model, what: str) -> list[tuple[str, sp.ImmutableMatrix]]
 
 @cache
 def kernel(model: Model, what: str) -> Kernel:
-    """CSE of one generated function (``f``, ``jacobians``, ``f_and_jacobians``, ``mixer``, ``allocate``)."""
+    """CSE of one generated function (``f``, ``jacobians``, ``f_and_jacobians``, ``mixer``, ``allocate``,
+    and the two halves of a hoisted RK4 step, ``rk4_invariants`` and ``rk4_stage``)."""
     flat: list[tuple[str, int, sp.Expr]] = []
     for array, matrix in _outputs_of(model, what):
         flat += [(array, k, e) for k, e in enumerate(matrix)]  # row-major
@@ -226,7 +272,8 @@ def _printed(model: Model, what: str, make_printer: Callable[[dict[sp.Symbol, st
     """Print one kernel: loads of the inputs it uses, its temporaries, every output entry."""
     k = kernel(model, what)
     names = local_names(model)
-    printer = make_printer({s: n[0] for s, n in names.items()})
+    hoisted = {c: f"c[{i}]" for i, c in enumerate(rk4_hoisting(model)[0])} if what == "rk4_stage" else {}
+    printer = make_printer({**{s: n[0] for s, n in names.items()}, **hoisted})
     zero = printer.doprint(sp.Float(0))
     used = set().union(*[e.free_symbols for _, e in k.temps], *[e.free_symbols for _, _, e in k.outputs])
     loads = tuple(sorted((names[s] for s in used if s in names), key=lambda n: ("xupU".index(n[1]), n[2])))
@@ -250,8 +297,12 @@ def c_literal(value: float | sp.Expr, precision: str) -> str:
     return _CPrinter({}, precision).doprint(sp.Float(value))
 
 
-def c_rk4_body(model: Model, precision: str, f_name: str) -> list[str]:
-    """Statements of one classical RK4 step in C, calling ``f_name``; renormalizes a quaternion."""
+def c_rk4_body(model: Model, precision: str, stage: Callable[[str, str], str]) -> list[str]:
+    """Statements of one classical RK4 step in C; renormalizes a quaternion.
+
+    ``stage(state, out)`` is the C call that writes the derivative at ``state`` into ``out``
+    (``<model>_f(...)``, or the hoisted stage function).
+    """
     ctype, _ = PRECISIONS[precision]
     lit = lambda v: c_literal(v, precision)
     n = f"{model.name.upper()}_NX"
@@ -259,13 +310,13 @@ def c_rk4_body(model: Model, precision: str, f_name: str) -> list[str]:
         f"{ctype} k1[{n}], k2[{n}], k3[{n}], k4[{n}], xt[{n}];",
         f"const {ctype} half_dt = {lit(0.5)}*dt;",
         f"const {ctype} sixth_dt = dt/{lit(6)};",
-        f"{f_name}(x, u, p, k1);",
+        f"{stage('x', 'k1')};",
         f"for (int i = 0; i < {n}; ++i) {{ xt[i] = x[i] + half_dt*k1[i]; }}",
-        f"{f_name}(xt, u, p, k2);",
+        f"{stage('xt', 'k2')};",
         f"for (int i = 0; i < {n}; ++i) {{ xt[i] = x[i] + half_dt*k2[i]; }}",
-        f"{f_name}(xt, u, p, k3);",
+        f"{stage('xt', 'k3')};",
         f"for (int i = 0; i < {n}; ++i) {{ xt[i] = x[i] + dt*k3[i]; }}",
-        f"{f_name}(xt, u, p, k4);",
+        f"{stage('xt', 'k4')};",
         f"for (int i = 0; i < {n}; ++i) {{ x_next[i] = x[i] + sixth_dt*(k1[i] + {lit(2)}*(k2[i] + k3[i]) + k4[i]); }}",
     ]
     if model.unit_quaternion:

@@ -9,6 +9,7 @@ evaluated at the float-rounded inputs.
 from __future__ import annotations
 
 import ctypes
+import re
 import subprocess
 from pathlib import Path
 
@@ -73,16 +74,35 @@ def test_float_build_cross_compiles_for_cortex_m4f_without_double_or_heap(tmp_pa
         assert data == 0 and bss == 0 and text > 0
 
 
+def _function_bodies(code: str) -> dict[str, str]:
+    """Function name -> body text, in definition order, for the generated C's layout."""
+    bodies: dict[str, str] = {}
+    for match in re.finditer(r"^(?:static )?void (\w+)\((.*?)^}", code, flags=re.DOTALL | re.MULTILINE):
+        bodies[match.group(1)] = match.group(2)
+    return bodies
+
+
 def test_generated_c_has_no_heap_recursion_or_mutable_globals():
     for src in sources("double") + sources("float"):
         code = src.read_text()
         assert "malloc" not in code and "free(" not in code
-        assert "static" not in code  # no file-scope or function-scope state
+        # "static" only on helper functions: no file-scope or function-scope variables with state.
+        assert not re.search(r"\bstatic\b(?! void \w+\()", code), src.name
+        assert not re.search(r"^(?!static void|void)[A-Za-z_].*;$", code, flags=re.MULTILINE), f"file-scope data in {src.name}"
         lines = [ln for ln in code.splitlines() if ln.startswith("#include")]
         assert lines == ["#include <math.h>", f'#include "{src.stem.removesuffix("_f32")}.h"'], src.name
+        # No recursion, direct or mutual: a function only calls functions defined before it.
+        bodies = _function_bodies(code)
+        assert len(bodies) >= 6, src.name
+        defined: list[str] = []
+        for name, body in bodies.items():
+            calls = set(re.findall(r"\b(\w+)\(", body)) & set(bodies)
+            assert calls <= set(defined), f"{src.name}: {name} calls {sorted(calls - set(defined))}"
+            defined.append(name)
     for name in MODEL_NAMES:
         header = (GENERATED / f"{name}.h").read_text()
         assert "#include" not in header  # self-contained
+        assert "static" not in header
 
 
 class CLibrary:
