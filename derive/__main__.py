@@ -50,9 +50,23 @@ def _compare(args: argparse.Namespace) -> int:
     return 1 if result.differences else 0
 
 
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _finite(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
 def _operating_point_options(cmd: argparse.ArgumentParser) -> None:
-    cmd.add_argument("--speed", type=float, default=0.0, help="ground speed in m/s (default: 0, hover)")
-    cmd.add_argument("--heading-deg", type=float, default=0.0, help="heading = yaw in degrees (default: 0)")
+    cmd.add_argument("--speed", type=_finite, default=0.0, help="ground speed in m/s (default: 0, hover)")
+    cmd.add_argument("--heading-deg", type=_finite, default=0.0, help="heading = yaw in degrees (default: 0)")
     cmd.add_argument("--airframe", default="os4", help=f"built-in airframe {AIRFRAMES} or a TOML file")
 
 
@@ -70,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     lin = sub.add_parser("linearize", help="trim a model and print A, B (and the ZOH pair) and eigenvalues")
     lin.add_argument("model", choices=MODEL_NAMES)
     _operating_point_options(lin)
-    lin.add_argument("--dt", type=float, default=None, help="also print the zero-order-hold pair for dt (s)")
-    lin.add_argument("--max-rotor-speed", type=float, default=None, help="rotor-speed limit in rad/s")
+    lin.add_argument("--dt", type=_positive, default=None, help="also print the zero-order-hold pair for dt (s)")
+    lin.add_argument("--max-rotor-speed", type=_positive, default=None, help="rotor-speed limit in rad/s")
     lin.set_defaults(func=_linearize)
     cmp = sub.add_parser(
         "compare", help="linearize two models at one flight condition; exit 1 if they differ"
@@ -87,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (AirframeError, analysis.TrimError, analysis.LayoutError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. an unwritable --root; nothing was half-written (atomic writes)
+        print(f"error: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
         return 2
 
 

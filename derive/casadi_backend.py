@@ -251,10 +251,12 @@ def rk4_step(
         return x_next
     rows = list(unit_quaternion)
     q = x_next[rows]
-    norm = ca.norm_2(q)
+    norm2 = ca.dot(q, q)
+    # Left unchanged where |q|^2 is not positive (zero or NaN), as the generated C and Python do.
+    scale = ca.if_else(norm2 > 0, 1 / ca.sqrt(norm2), 1)
     parts = [x_next[i] for i in range(x.shape[0])]
     for j, i in enumerate(rows):
-        parts[i] = q[j] / norm
+        parts[i] = q[j] * scale
     return ca.vertcat(*parts)
 
 
@@ -389,7 +391,15 @@ def functions(name: str, *, compiled: bool = True) -> ModelFunctions:
     if compiler is None:
         _warn_no_compiler()
         return sx
-    return load_library(sx, build_library(sx.all(), name, BUILD_DIR, compiler))
+    try:
+        return load_library(sx, build_library(sx.all(), name, BUILD_DIR, compiler))
+    except (OSError, CompileError) as exc:  # an unwritable build folder, a broken compiler
+        warnings.warn(
+            f"{name}: could not build or load the compiled CasADi functions ({exc}); using the SX functions",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return sx
 
 
 def model_functions(model: Model) -> ModelFunctions:

@@ -6,6 +6,9 @@ arranges; printing and every decision happen here and in :mod:`derive.printing`.
 
 from __future__ import annotations
 
+import math
+import textwrap
+
 import sympy as sp
 
 from derive import render
@@ -42,6 +45,27 @@ def _quantities(model: Model, prefix: str) -> dict[str, list[dict]]:
     return {"states": rows(model.states, "X"), "inputs": rows(model.inputs, "U"), "params": rows(model.params, "P")}
 
 
+_ATTITUDE_TEXT = {
+    "table6": (
+        "ZYX Euler angles as printed in Table 6: the X, Y force rows use R = Rz(-psi) Ry(theta) Rx(phi), "
+        "the rotational rows the right-handed psi (consistent only at psi = 0; see docs/equations.md)"
+    ),
+    "nearhover": "ZYX Euler angles, R = Rz(psi) Ry(theta) Rx(phi) maps body to world; Euler rates stand in for body rates",
+    "rigid": "ZYX Euler angles, R = Rz(psi) Ry(theta) Rx(phi) maps body to world; body rates p, q, r",
+    "quat": "unit quaternion [qw, qx, qy, qz], scalar first, body to world; body rates p, q, r",
+}
+
+
+def _conventions(model: Model) -> list[str]:
+    """The conventions paragraph of a generated file, wrapped at 96 columns."""
+    text = (
+        "Conventions: world frame NED (X north, Y east, Z down, gravity +g along Z); body frame FRD "
+        f"(x forward, y right, z down); attitude: {_ATTITUDE_TEXT.get(model.variant, model.variant)}. "
+        "SI units throughout; rotor speeds in rad/s."
+    )
+    return textwrap.wrap(text, 96)
+
+
 def _notes(model: Model) -> list[str]:
     notes = []
     if model.euler_singular:
@@ -56,9 +80,17 @@ def _notes(model: Model) -> list[str]:
 
 
 def _inputs_text(model: Model, airframe: Airframe) -> str:
-    """Stable text of what a model's files derive from (hashed into the preamble)."""
-    parts = [sp.srepr(model.rhs), sp.srepr(model.mixer), sp.srepr(model.allocation), repr(airframe.values)]
-    return "\n".join(parts + [sp.__version__])
+    """Stable text of what a model's files derive from (hashed into the preamble): the model's
+    expressions, the airframe, the printing code and the versions of the tools that print."""
+    parts = [sp.srepr(model.rhs), sp.srepr(model.mixer), sp.srepr(model.allocation), repr(airframe)]
+    return "\n".join(parts + [render.generator_fingerprint()])
+
+
+def _literal(value: float) -> str:
+    """Shortest round-trip literal of a parameter value (C and Python alike); finite only."""
+    if not math.isfinite(value):
+        raise ValueError(f"cannot print the non-finite parameter value {value!r} as a default")
+    return repr(float(value))
 
 
 def _docs(model: Model) -> dict[str, str]:
@@ -201,13 +233,14 @@ def c_outputs(model: Model, airframe: Airframe) -> list[render.Output]:
         "summary": model.summary,
         "layout": model.layout,
         "layout_text": _LAYOUT_TEXT.get(model.layout, model.layout),
+        "conventions": _conventions(model),
         "notes": _notes(model),
         "nx": model.nx,
         "nu": model.nu,
         "np": model.np,
         "airframe": airframe.name,
-        "default_params": [repr(float(v)) for v in airframe.values],
-        "default_params_f32": [repr(float(v)) + "F" for v in airframe.values],
+        "default_params": [_literal(v) for v in airframe.values],
+        "default_params_f32": [_literal(v) + "F" for v in airframe.values],
         "precisions": precisions,
         **_quantities(model, prefix),
     }
@@ -273,10 +306,11 @@ def python_outputs(model: Model, airframe: Airframe) -> list[render.Output]:
         "state_names": list(model.state_names),
         "input_names": list(model.input_names),
         "param_names": list(model.param_names),
-        "default_params": [repr(float(v)) for v in airframe.values],
+        "default_params": [_literal(v) for v in airframe.values],
         "airframe": airframe.name,
         "notes": _notes(model),
         "layout_text": _LAYOUT_TEXT.get(model.layout, model.layout),
+        "conventions": _conventions(model),
         "quantities": _quantities(model, model.name.upper()),
     }
     scalar = {**common, "functions": _python_functions(model, "math"), "rk4": python_rk4_body(model, "f")}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import importlib.metadata
 import os
 import tempfile
 from dataclasses import dataclass
@@ -49,6 +50,15 @@ class Output:
 
     path: str
     text: str
+
+
+@cache
+def generator_fingerprint() -> str:
+    """What else decides the printed text: the derive package's source and the printers' versions."""
+    sources = sorted((ROOT / "derive").rglob("*.py"))
+    text = "".join(p.read_text(encoding="utf-8") for p in sources)
+    versions = f"sympy {importlib.metadata.version('sympy')}, jinja2 {importlib.metadata.version('jinja2')}"
+    return input_hash(text) + " " + versions
 
 
 def input_hash(*parts: str) -> str:
@@ -131,13 +141,14 @@ def write_outputs(outputs: list[Output], root: Path) -> list[str]:
     try:
         for out in outputs:
             target = root / out.path
-            if target.is_file() and target.read_text(encoding="utf-8") == out.text:
+            data = out.text.encode("utf-8")
+            if target.is_file() and target.read_bytes() == data:
                 continue
             target.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(out.text)
             staged.append((out.path, Path(tmp)))
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
     except BaseException:
         for _, tmp in staged:
             tmp.unlink(missing_ok=True)
@@ -159,7 +170,7 @@ def check_outputs(outputs: list[Output], root: Path) -> list[str]:
         if not target.is_file():
             problems.append(f"missing: {out.path}")
             continue
-        old = target.read_text(encoding="utf-8")
+        old = target.read_bytes().decode("utf-8", errors="replace")
         if old != out.text:
             diff = difflib.unified_diff(
                 old.splitlines(keepends=True), out.text.splitlines(keepends=True),

@@ -80,6 +80,7 @@ BAD_FILES = [
     ("no parameters table", 'name = "x"\n', r"missing top-level key 'parameters'"),
     ("unknown top-level key", toml_text(header='name = "x"\nmodel = "rigid"\n'), r"unknown top-level key\(s\) \['model'\]"),
     ("invalid TOML", "name = \n[parameters", r"not valid TOML"),
+    ("overflows in SI", toml_text({"b": '{ value = 1e307, unit = "N/rpm^2", source = "t" }'}), r"parameters\.b: 1e\+307 N/rpm\^2 overflows to infinity"),
 ]
 
 
@@ -103,6 +104,11 @@ def test_bad_file_messages_are_all_distinct(tmp_path):
             load_airframe(path)
         messages.add(str(info.value).removeprefix(str(path)))
     assert len(messages) == len(BAD_FILES)
+
+
+def test_a_folder_instead_of_a_file_is_a_clear_error(tmp_path):
+    with pytest.raises(AirframeError, match=r"cannot read the parameter file"):
+        load_airframe(tmp_path)
 
 
 def test_missing_file_is_named(tmp_path):

@@ -174,3 +174,23 @@ def test_rk4_output_may_alias_its_input(libraries):
     inout = np.ascontiguousarray(x, dtype=np.float64)
     lib._call("quat_x_rk4", inout, np.ascontiguousarray(u), np.ascontiguousarray(p), 0.01, inout)
     np.testing.assert_array_equal(inout, expected)
+
+
+def test_headers_link_from_cpp(tmp_path):
+    """Firmware in C++ includes the headers directly: extern "C" keeps the C names."""
+    cxx = require_tool("g++", "g++")
+    cc = require_tool("gcc", "gcc")
+    src = tmp_path / "use.cpp"
+    includes = "".join(f'#include "{name}.h"\n' for name in MODEL_NAMES)
+    src.write_text(
+        includes + "int main() {\n"
+        "    double x[TABLE6_PLUS_NX] = {0}, u[TABLE6_PLUS_NU] = {200, 200, 200, 200};\n"
+        "    double p[TABLE6_PLUS_NP] = TABLE6_PLUS_DEFAULT_PARAMS, xn[TABLE6_PLUS_NX];\n"
+        "    table6_plus_rk4(x, u, p, 0.001, xn);\n"
+        "    return xn[TABLE6_PLUS_X_Z_DOT] == xn[TABLE6_PLUS_X_Z_DOT] ? 0 : 1;\n}\n"
+    )
+    obj = tmp_path / "table6_plus.o"
+    subprocess.run([cc, *STRICT, "-c", str(GENERATED / "table6_plus.c"), "-o", str(obj)], check=True)
+    exe = tmp_path / "use"
+    subprocess.run([cxx, "-std=c++11", "-Wall", "-Wextra", "-Werror", f"-I{GENERATED}", str(src), str(obj), "-o", str(exe), "-lm"], check=True)
+    assert subprocess.run([str(exe)], check=False).returncode == 0

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from reference import DT, compare_with_reference, random_points, reference, relative_error
+from reference import DT, compare_with_reference, random_points, reference, relative_error, special_points
 from test_codegen_c import PRECISIONS, libraries  # noqa: F401  (the compiled-library fixture)
 from test_codegen_python import load, load_numpy, scalar_evaluator
 
@@ -81,3 +81,32 @@ def test_generated_c_equals_casadi_directly(points, libraries):  # noqa: F811
         mine = np.stack(values, axis=-1)
         # Both are correct to ~1e-15 of the term magnitude, so they agree to twice that.
         assert relative_error(mine, theirs[key], mags[key]).max() <= 2e-12, f"{name} C vs CasADi {key}"
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_casadi_matches_the_reference_at_special_points(name):
+    """Hover, large angles, zero rotor speed (and theta = 90 degrees for rigid), as for C and Python."""
+    model = build_model(name)
+    points = special_points(model)
+    x, u, p = (np.stack([pt[k] for pt in points], axis=1) for k in (1, 2, 3))
+    ref = reference(name).expected(x, u, p, DT)
+    got = casadi_outputs(name, x, u, p)
+    pairs = {"f": ref["f"][0], "A": ref["jacobians"][0], "B": ref["jacobians"][1], "rk4": ref["rk4"][0]}
+    for key, (value, mag) in pairs.items():
+        assert relative_error(got[key], value, mag).max() <= 1e-12, f"{name} CasADi {key}"
+
+
+@pytest.mark.parametrize("name", ["quat_plus", "quat_x"])
+def test_degenerate_quaternion_is_left_alone_by_every_rk4(name, libraries):  # noqa: F811
+    """A zero quaternion cannot be renormalized: C, Python, numpy and CasADi all leave it as it is."""
+    model = build_model(name)
+    x = np.zeros(model.nx)
+    x[-3:] = [0.5, -0.2, 0.1]
+    u, p = np.full(model.nu, 200.0), np.array(load(name).DEFAULT_PARAMS)
+    (c_next,) = libraries["double"].evaluate(model, "rk4", x, u, p, dt=DT)
+    py_next = np.array(load(name).rk4(list(x), list(u), list(p), DT))
+    np_next = load_numpy(name).rk4(x, u, p, DT)
+    (ca_next,) = casadi_backend.evaluate_batch(name, "rk4", x, u, p, DT)
+    for other in (py_next, np_next, ca_next[:, 0]):
+        np.testing.assert_allclose(other, c_next, rtol=1e-13, atol=1e-15)
+    assert np.all(c_next[3:7] == 0.0) and np.all(np.isfinite(c_next))

@@ -10,10 +10,12 @@ with u = 2**-24 (float unit round-off), N = 4000 steps and max|x| the largest ma
 quantity's kind over the run (positions in m, angles in rad; they share errors through the rotation).
 Each step rounds every state once as the RK4 increment is added (<= u |x|); the increment's own
 evaluation errors, a few hundred roundings of dt f, reach the same order when summed over the run.
-The stable closed loop keeps these from growing faster than linearly, so the worst case adds N of
-them. The log holds micro-units rounded to integers: 1 unit between the builds. The measured
-deviation is ~50 times below this bound (the largest: position steps smaller than half a float ulp
-of |Z| = 1.5 m are lost on the target, about 9 um in all).
+For the quantities the controller holds (the angles and the altitude Z) the stable closed loop keeps
+these from growing faster than linearly, so the worst case adds N of them. X and Y have no position
+feedback: a tilt error d_theta accelerates them by g d_theta, so over the run T they may also drift by
+g d_theta T^2 / 2, with d_theta the angles' bound. The log holds micro-units rounded to integers:
+1 unit between the builds. The measured deviation is far below these bounds (the largest: position
+steps smaller than half a float ulp of |Z| = 1.5 m are lost on the target, about 9 um in all).
 """
 
 from __future__ import annotations
@@ -142,9 +144,17 @@ def test_qemu_float_trajectory_matches_host_double(flights, model):
     assert target_status == reference_status == 0
     assert target.shape == reference.shape == (LOG_ROWS, 7)
     np.testing.assert_array_equal(target[:, 0], reference[:, 0])
-    for kind, cols in [("position (m)", POSITIONS), ("angle (rad)", ANGLES)]:
-        scale = np.abs(reference[:, cols]).max()
-        tolerance = STEPS * UNIT_ROUNDOFF * scale + LOG_UNIT
+    def bound(cols):
+        return STEPS * UNIT_ROUNDOFF * np.abs(reference[:, cols]).max() + LOG_UNIT
+
+    angle_bound = bound(ANGLES)
+    duration, gravity = STEPS * 1e-3, 9.81
+    bounds = {
+        "angle (rad)": (ANGLES, angle_bound),
+        "altitude Z (m)": ([3], bound(POSITIONS)),
+        "horizontal X, Y (m)": ([1, 2], bound(POSITIONS) + gravity * angle_bound * duration**2 / 2),
+    }
+    for kind, (cols, tolerance) in bounds.items():
         deviation = np.abs(target[:, cols] - reference[:, cols]).max()
         print(f"{model} {kind}: max |float - double| {deviation:.1e}, bound {tolerance:.1e}")
         assert deviation <= tolerance, f"{model} {kind}: {deviation:.3e} > {tolerance:.3e}"

@@ -135,6 +135,43 @@ def test_torque_free_rigid_body_conserves_angular_momentum_and_energy(name):
     assert np.linalg.norm(sol.sol(3.0)[-3:] - x0[-3:]) > 0.1
 
 
+@pytest.mark.parametrize("name", ["rigid_x", "quat_plus"])
+def test_spinning_rotors_conserve_total_angular_momentum(name):
+    """Gyroscopic term checked against physics, not against Table 6: with thrust and drag torque
+    switched off (b = d = 0) and rotors at constant, unequal speeds, body plus rotors conserve the
+    world-frame angular momentum R (I w + h) with h = -Jr Omega_r e3, and the body's kinetic energy."""
+    model = build_model(name)
+    frame = np.array(builtin_airframe().values)
+    frame[[6, 7, 8, 9, 10, 11]] = 0.0  # b = d = 0, no air resistance, no gravity
+    frame[[2, 3, 4, 5]] = [0.004, 0.007, 0.010, 6e-4]  # distinct moments, ten times OS4's rotor inertia
+    u = np.array([400.0, 100.0, 400.0, 100.0])  # Omega_r = 600 rad/s
+    h = np.array([0.0, 0.0, -frame[5] * (u[0] - u[1] + u[2] - u[3])])
+    f = sp.lambdify([model.x, model.u, model.p], model.rhs, "numpy")
+    I = np.diag(frame[[2, 3, 4]])
+    if model.variant == "quat":
+        R_of = sp.lambdify([model.x], frames.rotation_from_quat(model.x[3:7, 0]))
+        x0 = np.concatenate([[0, 0, 0], quat_from_euler(0.3, -0.2, 0.5), [0, 0, 0], [1.5, -2.0, 3.0]])
+    else:
+        R_of = sp.lambdify([model.x], frames.rotation_zyx(*model.x[3:6, 0]))
+        x0 = np.array([0, 0, 0, 0.3, -0.2, 0.5, 0, 0, 0, 1.5, -2.0, 3.0])
+    sol = solve_ivp(lambda t, x: f(x, u, frame).ravel(), (0, 1.0), x0, rtol=1e-12, atol=1e-12, dense_output=True)
+    assert sol.success
+
+    def rotation(x):
+        if model.variant == "quat":
+            x = np.concatenate([x[:3], x[3:7] / np.linalg.norm(x[3:7]), x[7:]])
+        return R_of(x)
+
+    L0, E0 = rotation(x0) @ (I @ x0[-3:] + h), 0.5 * x0[-3:] @ I @ x0[-3:]
+    for t in np.linspace(0, 1.0, 11):
+        x = sol.sol(t)
+        np.testing.assert_allclose(rotation(x) @ (I @ x[-3:] + h), L0, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(0.5 * x[-3:] @ I @ x[-3:], E0, rtol=1e-9)
+    # The rotors matter: without h in the bookkeeping the body's own momentum is not conserved.
+    x1 = sol.sol(1.0)
+    assert np.linalg.norm(rotation(x1) @ I @ x1[-3:] - rotation(x0) @ I @ x0[-3:]) > 1e-3
+
+
 def test_kinetic_energy_rate_is_exactly_zero_without_torque():
     model = build_model("rigid_x")
     w = model.x[9:12, 0]

@@ -105,6 +105,8 @@ def _parse_entry(where: str, key: str, entry: object) -> tuple[float, str]:
             raise AirframeError(f"{where}: unknown unit {unit!r}; a {dim} takes {accepted}")
         raise AirframeError(f"{where}: unit {unit!r} is a {other}, but {key} is a {dim} ({accepted})")
     si = float(value) * _UNITS[dim][unit]
+    if not math.isfinite(si):
+        raise AirframeError(f"{where}: {value!r} {unit} overflows to infinity when converted to SI units")
     if key in _MAY_BE_ZERO:
         if si < 0:
             raise AirframeError(f"{where}: must not be negative, got {value!r}")
@@ -155,6 +157,8 @@ def load_airframe(path: str | Path) -> Airframe:
         raise AirframeError(f"{path}: no such parameter file") from None
     except UnicodeDecodeError as exc:
         raise AirframeError(f"{path}: not UTF-8 text ({exc.reason})") from None
+    except OSError as exc:
+        raise AirframeError(f"{path}: cannot read the parameter file ({exc.strerror})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
