@@ -311,7 +311,6 @@ def python_outputs(model: Model, airframe: Airframe) -> list[render.Output]:
         "notes": _notes(model),
         "layout_text": _LAYOUT_TEXT.get(model.layout, model.layout),
         "conventions": _conventions(model),
-        "quantities": _quantities(model, model.name.upper()),
     }
     scalar = {**common, "functions": _python_functions(model, "math"), "rk4": python_rk4_body(model, "f")}
     batch = {**common, "functions": _python_functions(model, "numpy"), "rk4": python_rk4_body(model, "f", "numpy")}

@@ -220,11 +220,9 @@ def derive_model(variant: str, layout: str, rotor_layout: tuple[rotors.Rotor, ..
     omegas = [q.symbol for q in inputs]
     mix = rotors.derive_mixer(rotor_layout, omegas, _sym("l"), _sym("b"), _sym("d"))
 
-    position = _vec(["X", "Y", "Z"])
     velocity = _vec(["X_dot", "Y_dot", "Z_dot"])
     phi, theta, psi = _sym("phi"), _sym("theta"), _sym("psi")
     thrust = _GENERALIZED[0].symbol
-    del position  # positions do not enter the dynamics
 
     if variant in ("table6", "nearhover"):
         euler_rates = _vec(["phi_dot", "theta_dot", "psi_dot"])

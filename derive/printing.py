@@ -50,10 +50,6 @@ class Kernel:
     outputs: tuple[tuple[str, int, sp.Expr], ...]
     ops: int
 
-    @property
-    def nonzero_outputs(self) -> tuple[tuple[str, int, sp.Expr], ...]:
-        return tuple(o for o in self.outputs if o[2] != 0)
-
 
 def _count_ops(exprs) -> int:
     return int(sum(sp.count_ops(e, visual=False) for e in exprs))
