@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 NODE_STAMP := node_modules/.installed
 ROOT   ?= .
 
-.PHONY: derive test check-generated lint clean figures fmu
+.PHONY: derive test check-generated lint clean figures fmu eva
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,10 @@ figures: $(STAMP)
 # FMI 2.0 FMUs (Model Exchange and Co-Simulation) of every model, or of MODEL=<model>: build/fmu/<model>.fmu.
 fmu: $(STAMP)
 	$(PY) -m derive fmu --out build/fmu $(if $(MODEL),--model $(MODEL))
+
+# Frama-C EVA over the generated C of every model, or of MODEL=<model> (README: "Proof of no run-time errors").
+eva: $(STAMP)
+	$(PY) -m derive.eva $(MODEL)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check derive tests

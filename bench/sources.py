@@ -43,12 +43,13 @@ __all__ = [
 
 
 def benched(model: Model | None = None) -> tuple[Function, ...]:
-    """Every C function of the state with a reference to check it against, of ``model`` if given
-    (the mixer and the allocation do not depend on the state; ``rk4_jacobians`` is CasADi's only)."""
+    """Every C function of the state in both precisions with a reference to check it against, of
+    ``model`` if given (the mixer and the allocation do not depend on the state; ``rk4_jacobians`` is
+    CasADi's only; the parameter Jacobians are double only, for the FMU, and not timed)."""
     return tuple(
         fn
         for fn in for_target("c_double", model=model)
-        if "x" in fn.inputs and (fn.expressions is not None or fn.step)
+        if "x" in fn.inputs and "c_float" in fn.targets and (fn.expressions is not None or fn.step)
     )
 
 

@@ -124,7 +124,7 @@ def _c_body(printed: Printed, ctype: str, sizes: dict[str, str], zero_fill_loop:
     cleared = [a for a in sizes if zero_fill_loop and printed.zero_count(a) > _ZERO_FILL_MIN]
     return {
         "loads": printed.loads,
-        "temps": [("bool" if cond else ctype, name, e) for name, e, cond in printed.temps],  # MISRA 10.3: essentially Boolean
+        "temps": [(ctype, name, e) for name, e in printed.temps],
         "stores": [(a, i, e, a in cleared and e == printed.zero) for a, i, e in printed.outputs],
         "cleared": [(a, sizes[a]) for a in cleared],
         "zero": printed.zero,

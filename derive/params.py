@@ -10,11 +10,19 @@ zero is physical, and the plausible range with its reason. The range is wide on 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from derive.model import Quantity
 
-__all__ = ["HOVER_SPEED_RANGE", "OPTION_SECTIONS", "PARAMS", "Parameter", "option_parameters", "parameter"]
+__all__ = [
+    "HOVER_SPEED_RANGE",
+    "NARROWED_BY_SECTION",
+    "OPTION_SECTIONS",
+    "PARAMS",
+    "Parameter",
+    "option_parameters",
+    "parameter",
+]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -224,6 +232,19 @@ OPTION_SECTIONS: dict[str, tuple[Parameter, ...]] = {
         ),
     ),
 }
+
+
+#: Parameters of ``p`` whose plausible range is narrower in an airframe with the section named, because
+#: the section's model divides by them. The loader checks these in place of the general declaration.
+NARROWED_BY_SECTION: dict[str, tuple[Parameter, ...]] = {
+    "dc_motor": (
+        replace(
+            parameter("Jr"), may_be_zero=False, low=1e-10,
+            reason="the DC motor's rotor follows Jr Omega' = Kt i - d Omega^2 - b_m Omega, so it needs Jr > 0; "
+            "a 1 g toy's rotor is about 1e-8 kg m^2",
+        ),
+    ),
+}  # fmt: skip
 
 
 def option_parameters(*names: str) -> tuple[Parameter, ...]:

@@ -104,12 +104,33 @@ def _kernel(model: Model, name: str, arrays: tuple[tuple[str, sp.ImmutableMatrix
     for array, matrix in arrays:
         flat += [(array, k, e) for k, e in enumerate(matrix)]  # row-major
     exprs = [_numeric_constants_as_floats(e) for _, _, e in flat]
-    temps, reduced = sp.cse(
-        exprs, symbols=sp.numbered_symbols("t", real=True), optimizations="basic", order="canonical"
+    temps, reduced = _inline_conditions(
+        *sp.cse(exprs, symbols=sp.numbered_symbols("t", real=True), optimizations="basic", order="canonical")
     )
     outputs = tuple((a, k, e) for (a, k, _), e in zip(flat, reduced))
     ops = _count_ops([e for _, e in temps] + [e for _, _, e in outputs])
     return Kernel(name, tuple(temps), outputs, ops)
+
+
+def _inline_conditions(
+    temps: list[tuple[sp.Symbol, sp.Expr]], exprs: list[sp.Expr]
+) -> tuple[list[tuple[sp.Symbol, sp.Expr]], list[sp.Expr]]:
+    """Put every condition CSE extracted back into the branches that test it.
+
+    ``(t3 >= 1e-6) ? 1/t3 : ...`` instead of a flag ``t4 = t3 >= 1e-6`` and ``t4 ? 1/t3 : ...``: the
+    comparison stands beside the value it protects, where a reader sees it and where a static
+    analyser narrows ``t3`` inside the branch (Frama-C's EVA cannot relate a separate flag to ``t3``,
+    so it could not prove the division safe). A comparison costs less than the load of a flag.
+    """
+    conditions: dict[sp.Symbol, sp.Expr] = {}
+    kept = []
+    for symbol, e in temps:
+        e = e.xreplace(conditions)
+        if isinstance(e, sp.logic.boolalg.Boolean):
+            conditions[symbol] = e
+        else:
+            kept.append((symbol, e))
+    return kept, [e.xreplace(conditions) for e in exprs]
 
 
 def kernel(model: Model, fn: Function) -> Kernel:
@@ -142,6 +163,24 @@ def _numeric_constants_as_floats(expr: sp.Expr) -> sp.Expr:
     return expr.xreplace({a: sp.Float(a.evalf(30), 17) for a in atoms}) if atoms else expr
 
 
+def _comparisons(condition: sp.Basic) -> list[sp.Basic]:
+    """A branch condition as comparisons of a value with a bound, any one of which selects the branch.
+
+    ``|a| >= k`` (k > 0) becomes ``a >= k`` or ``a <= -k`` and a disjunction its terms, so the C
+    printer writes one ternary per comparison, each branch with its own test. Same result for every
+    input, NaN included (every comparison with NaN is false); but a static analyser can narrow ``a``
+    to the side each branch tests, which it cannot do through ``fabs`` or ``||``.
+    """
+    if isinstance(condition, sp.Or):
+        return [t for arg in condition.args for t in _comparisons(arg)]
+    if isinstance(condition, (sp.GreaterThan, sp.StrictGreaterThan)) and isinstance(condition.lhs, sp.Abs):
+        bound = condition.rhs
+        if bound.is_number and bound.is_positive:
+            a = condition.lhs.args[0]
+            return [condition.func(a, bound), condition.reversed.func(a, -bound)]
+    return [condition]
+
+
 class _CPrinter(C99CodePrinter):
     """C99 printer: named inputs, integer powers as products, one-line ternaries, chosen precision."""
 
@@ -164,7 +203,8 @@ class _CPrinter(C99CodePrinter):
             raise ValueError("Piecewise without an otherwise branch cannot be printed")
         text = self._branch(expr.args[-1].expr)
         for e, c in reversed(expr.args[:-1]):
-            text = f"(({self._print(c)}) ? ({self._branch(e)}) : ({text}))"
+            for test in reversed(_comparisons(c)):
+                text = f"(({self._print(test)}) ? ({self._branch(e)}) : ({text}))"
         return text
 
     def _branch(self, e: sp.Expr) -> str:
@@ -272,7 +312,7 @@ class Printed:
     """A printed function body: input loads, temporaries and output assignments, in order."""
 
     loads: tuple[tuple[str, str, int], ...]  # (local, array, index)
-    temps: tuple[tuple[str, str, bool], ...]  # (name, expression, is a condition)
+    temps: tuple[tuple[str, str], ...]  # (name, expression); conditions are inlined where tested
     outputs: tuple[tuple[str, int, str], ...]  # (array, index, expression), zeros included
     ops: int
     zero: str  # how the printer writes 0 (structural zeros in ``outputs`` are exactly this text)
@@ -311,7 +351,7 @@ def _printed(model: Model, k: Kernel, printer: CodePrinter, names: dict) -> Prin
     zero = printer.doprint(sp.Float(0))
     used = set().union(*[e.free_symbols for _, e in k.temps], *[e.free_symbols for _, _, e in k.outputs])
     loads = tuple(sorted((names[s] for s in used if s in names), key=lambda n: ("xupU".index(n[1]), n[2])))
-    temps = tuple((str(s), printer.doprint(e), isinstance(e, sp.logic.boolalg.Boolean)) for s, e in k.temps)
+    temps = tuple((str(s), printer.doprint(e)) for s, e in k.temps)
     outs = tuple((a, i, printer.doprint(e) if e != 0 else zero) for a, i, e in k.outputs)
     return Printed(loads, temps, outs, k.ops, zero)
 

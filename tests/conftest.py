@@ -29,10 +29,15 @@ def require_tool(program: str, package: str) -> str:
 
 def pytest_collection_finish(session):
     """Start the slow external checks of the collected tests in the background (tests/background.py)."""
-    if any(item.path.name == "test_misra.py" for item in session.items):
+    names = {item.path.name for item in session.items}
+    if "test_misra.py" in names:
         import test_misra
 
         test_misra.start_in_background()
+    if "test_eva.py" in names:
+        import test_eva
+
+        test_eva.start_in_background()
 
 
 def pytest_sessionfinish(session, exitstatus):

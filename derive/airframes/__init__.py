@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from derive.params import HOVER_SPEED_RANGE, OPTION_SECTIONS, PARAMS, Parameter
+from derive.params import HOVER_SPEED_RANGE, NARROWED_BY_SECTION, OPTION_SECTIONS, PARAMS, Parameter
 
 __all__ = [
     "AIRFRAMES",
@@ -280,6 +280,10 @@ def parse_airframe(data: dict, origin: str) -> Airframe:
     parsed = [parse_entry(f"{origin}: parameters.{q.name}", q, table[q.name]) for q in PARAMS]
     options = tuple(o for section in OPTION_SECTIONS if section in data for o in _section(origin, data, section))
     frame = Airframe(name, description, tuple(v for v, _ in parsed), tuple(s for _, s in parsed), options)
+    for section, narrowed in NARROWED_BY_SECTION.items():
+        if section in data:
+            for q in narrowed:
+                _check_range(f"{origin}: parameters.{q.name} (with [{section}])", q, frame[q.name], q.unit, frame[q.name])
     _check_inertia(origin, frame)
     _check_hover(origin, frame)
     return frame

@@ -1,0 +1,233 @@
+"""Frama-C EVA (Debian package frama-c-base) over every generated C file: no run-time error anywhere in
+the operating envelope (derive/eva.py, README section "Proof of no run-time errors").
+
+EVA is abstract interpretation: an analysis without alarms means no input in the envelope makes any
+operation of the analysed code non-finite, index out of bounds or read an uninitialized value. The
+48 runs (12 models, double and float, the general envelope and rk4's) take about 40 s of CPU, so
+they start in the background when the suite is collected (conftest.py), beside the MISRA check.
+Seeded faults show that the check finds what it should, so it cannot pass by not running.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import sys
+
+import background
+import numpy as np
+import pytest
+from conftest import GENERATED_C, ROOT, require_tool
+
+from derive import eva
+from derive.airframes import AirframeError, builtin_airframe, parse_airframe
+from derive.catalog import ALL_MODELS, build, default_airframe
+from derive.params import NARROWED_BY_SECTION, OPTION_SECTIONS, PARAMS
+
+NAME = "eva"
+RUN = re.compile(
+    r"^(?P<model>\w+) \((?P<precision>double|float), (?P<envelope>general|rk4, [^)]+)\): "
+    r"(?P<alarms>\d+) alarms, (?P<verdict>.+)$",
+    re.MULTILINE,
+)
+GUARD = "((t3 >= 1.0/1000000.0) ? ((1.0/t3)) : (((t3 <= -1.0/1000000.0) ? ((1.0/t3)) : (1000000.0))))"
+
+
+def start_in_background() -> None:
+    """Called by conftest.py when this file's tests are collected."""
+    if shutil.which("frama-c"):
+        background.start(NAME, [sys.executable, "-m", "derive.eva", "--generated", str(GENERATED_C)], ROOT)
+
+
+def test_eva_proves_every_generated_c_file_free_of_run_time_errors():
+    require_tool("frama-c", "frama-c-base")
+    start_in_background()
+    status, output = background.result(NAME)
+    runs = {(m["model"], m["precision"], m["envelope"].split(",")[0]): m for m in RUN.finditer(output)}
+    expected = {(n, p, e) for n in ALL_MODELS for p in eva.PRECISIONS for e in ("general", "rk4")}
+    assert set(runs) == expected, output[-4000:]
+    not_proven = [m.group(0) for m in runs.values() if m["verdict"] != "proven" or m["alarms"] != "0"]
+    assert not not_proven and status == 0, output[-8000:]
+    # rk4's runs use the model's own airframe.
+    for name in ALL_MODELS:
+        envelope = runs[(name, "double", "rk4")]["envelope"]
+        assert envelope == f"rk4, {builtin_airframe(default_airframe(name)).name}"
+
+
+@pytest.mark.parametrize("precision", eva.PRECISIONS)
+@pytest.mark.parametrize("name", ALL_MODELS)
+def test_the_drivers_call_every_function_the_header_declares(name, precision):
+    """Between them the two drivers call each function of the generated file once, every input set."""
+    suffix = "_f32" if precision == "float" else ""
+    header = (GENERATED_C / f"{name}.h").read_text(encoding="utf-8")
+    declared = set(re.findall(rf"^void ({name}{suffix}_\w+)\(", header, re.MULTILINE))
+    declared = {d for d in declared if (precision == "float") == d.startswith(f"{name}_f32_")}
+    model = build(name)
+    frame = builtin_airframe(default_airframe(name))
+    texts = [eva.driver(model, precision).text, eva.driver(model, precision, frame).text]
+    called = [c for text in texts for c in re.findall(rf"^        ({name}\w+)\(", text, re.MULTILINE)]
+    assert sorted(called) == sorted(declared)
+    for text in texts:  # every element of every input array is given its interval before a call
+        for block in text.split("\n    {\n")[1:]:
+            sizes = dict(re.findall(r"^        \w+ (\w+)\[(\d+)\];", block, re.MULTILINE))
+            call = re.search(r"^        \w+\((.*)\);", block, re.MULTILINE).group(1).split(", ")
+            for arg in call:
+                if arg.startswith("&") or arg not in sizes:
+                    continue
+                set_entries = set(re.findall(rf"^        {arg}\[(\d+)\] = ", block, re.MULTILINE))
+                assert set_entries in (set(), {str(i) for i in range(int(sizes[arg]))}), (name, arg)
+
+
+def _seeded(tmp_path, name: str, old: str, new: str):
+    """The generated C of ``name`` with the first ``old`` in its f replaced by ``new``."""
+    folder = tmp_path / "c"
+    folder.mkdir()
+    shutil.copy(GENERATED_C / f"{name}.h", folder)
+    source = (GENERATED_C / f"{name}.c").read_text(encoding="utf-8")
+    assert old in source
+    (folder / f"{name}.c").write_text(source.replace(old, new, 1), encoding="utf-8")
+    return folder
+
+
+def test_a_seeded_unguarded_division_is_found(tmp_path):
+    """rigid_x's f with the cos(theta) guard taken out: EVA must report the division in f."""
+    require_tool("frama-c", "frama-c-base")
+    folder = _seeded(tmp_path, "rigid_x", GUARD, "(1.0/t3)")
+    result = eva.analyse(build("rigid_x"), "double", folder, tmp_path)
+    assert result.finished, result.output[-3000:]
+    assert [a for a in result.alarms if a.function == "rigid_x_f" and "div_double" in a.text], result.alarms
+
+
+def test_the_guard_written_with_fabs_is_not_provable(tmp_path):
+    """Why the printer splits |c| >= k into two comparisons: EVA does not narrow t3 through fabs, so
+    ``fabs(t3) >= 1e-6 ? 1/t3 : 1e6`` (the old form, the same result for every input) gives an alarm."""
+    require_tool("frama-c", "frama-c-base")
+    old_form = "((fabs(t3) >= 1.0/1000000.0) ? ((1.0/t3)) : (1000000.0))"
+    folder = _seeded(tmp_path, "rigid_x", GUARD, old_form)
+    result = eva.analyse(build("rigid_x"), "double", folder, tmp_path)
+    assert result.finished and any(a.function == "rigid_x_f" for a in result.alarms), result.alarms
+
+
+def test_an_analysis_that_does_not_run_is_not_proven(tmp_path):
+    """A generated file that does not preprocess (a missing header) is a failure, never a pass."""
+    require_tool("frama-c", "frama-c-base")
+    folder = tmp_path / "c"
+    folder.mkdir()
+    shutil.copy(GENERATED_C / "table6_plus_f32.c", folder)
+    result = eva.analyse(build("table6_plus"), "float", folder, tmp_path)
+    assert not result.finished and not result.proven
+
+
+# -- the envelope: declared once, equal to what the loader accepts, and what README says ------------
+
+
+@pytest.mark.parametrize("name", ALL_MODELS)
+def test_the_envelope_bounds_every_input_and_the_loader_s_parameter_ranges(name):
+    model = build(name)
+    bounds = eva.envelope(model)
+    assert [len(bounds[a]) for a in ("x", "u", "p")] == [model.nx, model.nu, model.npar]
+    declared = {p.name: p for p in (*PARAMS, *(p for s in OPTION_SECTIONS.values() for p in s))}
+    if "R_m" in {q.name for q in model.params}:  # the DC motor divides by Jr: the loader narrows it
+        declared.update({p.name: p for p in NARROWED_BY_SECTION["dc_motor"]})
+    for q, r in zip(model.params, bounds["p"], strict=True):
+        assert (r.low, r.high) == (declared[q.name].low, declared[q.name].high), q.name
+    for r in (*bounds["x"], *bounds["u"]):
+        assert r.low < r.high and math.isfinite(r.low) and math.isfinite(r.high)
+
+
+@pytest.mark.parametrize("name", ALL_MODELS)
+def test_the_step_envelope_holds_the_airframe_and_its_rotor_speeds(name):
+    model = build(name)
+    frame = builtin_airframe(default_airframe(name))
+    step = eva.step_envelope(model, frame)
+    for q, value, r in zip(model.params, frame.values_for(model.params), step["p"], strict=True):
+        assert r.low <= value <= r.high, q.name
+    rotors = [r for q, r in zip((*model.states, *model.inputs), (*step["x"], *step["u"])) if q.name.startswith("Omega")
+              and not q.name.endswith("_cmd")]  # fmt: skip
+    assert rotors and all((r.low, r.high) == (0.0, frame["Omega_max"]) for r in rotors)
+    assert (step["dt"][0].low, step["dt"][0].high) == (0.0, 0.01)
+
+
+def test_an_unknown_quantity_has_no_envelope():
+    from dataclasses import replace
+
+    model = build("table6_plus")
+    renamed = replace(model.states[0], name="altitude")
+    with pytest.raises(ValueError, match=r"table6_plus: no envelope for \['altitude'\]"):
+        eva.envelope(replace(model, states=(renamed, *model.states[1:])))
+
+
+def test_the_loader_refuses_a_dc_motor_airframe_without_rotor_inertia():
+    """The envelope's narrowed Jr is what the loader enforces: Jr = 0 divides by zero in the DC motor."""
+    import tomllib
+
+    data = tomllib.loads((ROOT / "derive" / "airframes" / "ferry_tutorial.toml").read_text(encoding="utf-8"))
+    data["parameters"]["Jr"]["value"] = 0.0
+    with pytest.raises(AirframeError, match=r"parameters\.Jr \(with \[dc_motor\]\): must be positive"):
+        parse_airframe(data, "frame.toml")
+    del data["dc_motor"]  # without the DC motor, Jr = 0 (no gyroscopic effect) stays allowed
+    assert parse_airframe(data, "frame.toml")["Jr"] == 0.0
+
+
+def _readme_section() -> str:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    start = text.index("## Proof of no run-time errors")
+    return text[start : text.index("\n## ", start + 1)]
+
+
+def test_readme_states_the_envelope():
+    section = _readme_section()
+    rows = dict(re.findall(r"^\| `([^`]+)`[^|]*\| ([^|]+) \|", section, re.MULTILINE))
+    for names, r in _quantity_groups().items():
+        assert names in rows, names
+        assert rows[names].strip() == f"{_plain(r.low)} to {_plain(r.high)}", names
+    assert f"{_plain(eva.STEP.low)} to {_plain(eva.STEP.high)}" in rows["dt"]
+    assert "python -m derive.eva" in section and "make eva" in section
+
+
+def _quantity_groups() -> dict[str, eva.Range]:
+    groups: dict[eva.Range, list[str]] = {}
+    for name, r in eva.QUANTITIES.items():
+        groups.setdefault(r, []).append(name)
+    return {", ".join(names): r for r, names in groups.items()}
+
+
+def _plain(value: float) -> str:
+    if value == round(value) and abs(value) < 1e4:
+        return str(int(value))
+    return f"{value:.4g}".replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
+
+
+# -- what README says happens outside the envelope, checked on the compiled C ----------------------
+
+
+def test_outside_the_envelope_the_outputs_are_what_readme_says(libraries):
+    c, f32 = libraries["double"], libraries["float"]
+    model = build("rigid_x")
+    p = np.array(builtin_airframe().values)
+    x = np.zeros(model.nx)
+    u = np.full(model.nu, builtin_airframe().hover_speed())
+    # a NaN input gives NaN outputs (nothing is checked or replaced)
+    x_nan = x.copy()
+    x_nan[3] = np.nan
+    assert np.isnan(c.evaluate(model, "f", x_nan, u, p)[0]).any()
+    # theta at exactly 90 degrees: large but finite (the cos(theta) guard)
+    x_up = x.copy()
+    x_up[4], x_up[11] = np.pi / 2, 1.0
+    assert np.isfinite(c.evaluate(model, "f", x_up, u, p)[0]).all()
+    # a parameter the loader refuses, m = 0: division by zero, non-finite accelerations
+    p_zero = p.copy()
+    p_zero[0] = 0.0
+    assert not np.isfinite(c.evaluate(model, "f", x, u, p_zero)[0]).all()
+    # float rk4 beyond its envelope: a 1e-12 kg m^2 body under rotors at 1e5 rad/s and dt = 10 ms
+    p_tiny = p.copy()
+    p_tiny[2:5] = [1e-12, 1.0, 1e-12]
+    corner = np.array([1e5, 0.0, 0.0, 0.0])
+    assert np.isfinite(f32.evaluate(model, "f", x, corner, p_tiny)[0]).all()
+    assert not np.isfinite(f32.evaluate(model, "rk4", x, corner, p_tiny, 0.01)[0]).all()
+    # a state beyond float's range squared: 2e19 rad/s overflows the float gyroscopic products
+    x_fast = x.copy()
+    x_fast[9:12] = 2e19
+    assert not np.isfinite(f32.evaluate(model, "f", x_fast, u, p)[0]).all()
+    assert np.isfinite(c.evaluate(model, "f", x_fast, u, p)[0]).all()
