@@ -36,19 +36,19 @@ from derive.params import NARROWED_BY_SECTION, OPTION_SECTIONS, PARAMS
 __all__ = [
     "GENERALIZED",
     "PRECISIONS",
-    "STEP_PARAMETER_FACTOR",
-    "Alarm",
-    "analyses",
-    "step_envelope",
     "QUANTITIES",
     "STEP",
+    "STEP_PARAMETER_FACTOR",
+    "Alarm",
     "Analysis",
     "Range",
     "analyse",
+    "analyses",
     "command",
     "driver",
     "envelope",
     "main",
+    "step_envelope",
 ]
 
 

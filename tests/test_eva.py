@@ -182,7 +182,9 @@ def test_readme_states_the_envelope():
     for names, r in _quantity_groups().items():
         assert names in rows, names
         assert rows[names].strip() == f"{_plain(r.low)} to {_plain(r.high)}", names
-    assert f"{_plain(eva.STEP.low)} to {_plain(eva.STEP.high)}" in rows["dt"]
+    assert rows["U"].strip() == f"{_plain(eva.GENERALIZED.low)} to {_plain(eva.GENERALIZED.high)}"
+    assert rows["dt"].strip() == f"{_plain(eva.STEP.low)} to {_plain(eva.STEP.high)}"
+    assert "from half to twice the airframe's value" in section and eva.STEP_PARAMETER_FACTOR == 2.0
     assert "python -m derive.eva" in section and "make eva" in section
 
 
