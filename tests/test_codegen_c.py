@@ -99,7 +99,7 @@ def test_generated_c_has_no_heap_recursion_or_mutable_globals():
         assert not re.search(r"\bstatic\b(?! void \w+\()", code), src.name
         assert not re.search(r"^(?!static void|void)[A-Za-z_].*;$", code, flags=re.MULTILINE), f"file-scope data in {src.name}"
         lines = [ln for ln in code.splitlines() if ln.startswith("#include")]
-        assert lines == ["#include <math.h>", "#include <stdbool.h>", f'#include "{src.stem.removesuffix("_f32")}.h"'], src.name
+        assert lines == ["#include <math.h>", f'#include "{src.stem.removesuffix("_f32")}.h"'], src.name
         # No recursion, direct or mutual: a function only calls functions defined before it.
         bodies = _function_bodies(code)
         assert len(bodies) >= 6, src.name
