@@ -127,6 +127,10 @@ def _targets(results: dict) -> list[dict]:
         rows.append(
             _target("python", name, ours / theirs, 0.5, f"{_us(ours)} / {_us(theirs)} = {ours / theirs:.2f}")
         )
+        step, f = py["per_call"]["ours/rk4"]["median"], py["per_call"]["ours/f"]["median"]
+        rows.append(_target(
+            "python_rk4", name, step / (4 * f), 1.0, f"{_us(step)} / (4 x {_us(f)}) = {step / (4 * f):.2f}",
+        ))  # fmt: skip
         v = py["batch"]["results"]["ours_numpy/f"]["median"] / py["batch"]["n"] * 1e9
         rows.append(_target("numpy", name, v, 100.0, f"{v:.1f} ns/state", n=f"{py['batch']['n']:,}"))
     g = results["generation"]["median"]

@@ -242,15 +242,29 @@ def _batch_arrays(printed: Printed, columns: dict[str, int]) -> list[dict]:
 
 
 def _python_functions(model: Model, printed: PrintedFile, module: str) -> list[dict]:
-    """Expression functions first, then the step (which calls ``f``), as the modules read best."""
-    ordered = [fn for fn in printed.functions if not fn.step] + [fn for fn in printed.functions if fn.step]
+    """Expression functions first, then the step and its Jacobians (which call ``f`` and
+    ``f_and_jacobians``), as the modules read best."""
+    ordered = sorted(printed.functions, key=lambda fn: fn.step or fn.step_jacobians)  # stable: declaration order
     out = []
     for fn in ordered:
         doc = fn.numpy_doc if module == "numpy" and fn.numpy_doc else fn.python_doc
-        entry = {"name": fn.name, "args": ", ".join(fn.inputs), "doc": _doc(model, fn, doc, False), "step": fn.step}
+        entry = {
+            "name": fn.name, "args": ", ".join(fn.inputs), "doc": _doc(model, fn, doc, False), "step": fn.step,
+            "step_jacobians": fn.step_jacobians, "fused": "x_next" in fn.outputs, "ops": printed.ops[fn.name],
+        }  # fmt: skip
         body = printed.bodies[fn.name]
         if body is None:
             out.append({**entry, "quaternion": list(model.unit_quaternion), "lit": printed.literals})
+            continue
+        if isinstance(body, PrintedStep):
+            out.append({
+                **entry, "hoisted": True, "quaternion": list(model.unit_quaternion), "lit": printed.literals,
+                "fixed_loads": sorted({load for load in (*body.invariants.loads, *body.stage.loads) if load[1] != "x"},
+                                      key=lambda n: ("xupU".index(n[1]), n[2])),
+                "state_loads": [load for load in body.stage.loads if load[1] == "x"],
+                "invariants": {"temps": list(body.invariants.temps), "outputs": list(body.invariants.outputs)},
+                "stage": {"temps": list(body.stage.temps), "outputs": list(body.stage.outputs)}, "nx": model.nx,
+            })  # fmt: skip
             continue
         assert isinstance(body, Printed)
         columns = {a.name: a.sizes(model)[1] for a in fn.output_arrays() if len(a.shape) == 2}

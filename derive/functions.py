@@ -14,7 +14,11 @@ Two kinds of function exist:
 A function may also be the Jacobian of another (``jacobian_of``): its outputs are that function's
 derivatives with respect to x and u (or the arrays ``wrt`` names: p for the parameter Jacobians). The printers evaluate its ``expressions`` (SymPy's symbolic
 Jacobians); CasADi differentiates the other function algorithmically, so the two backends reach
-the Jacobians independently. ``rk4_jacobians`` has no expressions: only CasADi builds it.
+the Jacobians independently.
+
+The step's Jacobians (``step_jacobians``: ``rk4_jacobians``, and ``rk4_and_jacobians`` with the step
+itself) have no expressions either: the generated Python applies the chain rule through the four
+stages, calling ``f_and_jacobians`` at each, and CasADi differentiates its ``rk4`` algorithmically.
 
 Shapes are written with the ``Model``'s dimension names (``NX``, ``NU``, ``NP``, ``NROTORS``) or
 plain numbers; :func:`dims` resolves them for one model.
@@ -113,6 +117,8 @@ class Function:
     targets : the subset of :data:`TARGETS` that get this function.
     expressions : the model's matrices, one per output.
     step : one RK4 step of ``f`` with u held (the stage loop is each backend's; no expressions).
+    step_jacobians : the Jacobians A_d, B_d of that step (the last two outputs; an x_next before them
+        is the step itself), by the chain rule through the stages (no expressions).
     jacobian_of : the function whose Jacobians the outputs are, if any.
     wrt : the input arrays those Jacobians are taken with respect to, one output each.
     """
@@ -125,6 +131,7 @@ class Function:
     targets: frozenset[str]
     expressions: Expressions | None = None
     step: bool = False
+    step_jacobians: bool = False
     jacobian_of: str = ""
     wrt: tuple[str, ...] = ("x", "u")
     numpy_doc: str = ""
@@ -140,8 +147,10 @@ class Function:
             raise ValueError(f"function {self.name!r}: unknown targets {sorted(set(self.targets) - set(TARGETS))}")
         if self.step and (self.expressions is not None or self.jacobian_of):
             raise ValueError(f"function {self.name!r}: a step has no expressions and is no Jacobian")
-        if not self.step and self.expressions is None and not self.jacobian_of:
-            raise ValueError(f"function {self.name!r}: give expressions, step=True or jacobian_of")
+        if not self.step and self.expressions is None and not self.jacobian_of and not self.step_jacobians:
+            raise ValueError(f"function {self.name!r}: give expressions, step=True, step_jacobians=True or jacobian_of")
+        if self.step_jacobians and (self.step or self.expressions is not None or self.outputs[-2:] != ("A_d", "B_d")):
+            raise ValueError(f"function {self.name!r}: step Jacobians end with outputs A_d, B_d and have no expressions")
         if self.jacobian_of and len(self.outputs) != len(self.wrt):
             raise ValueError(f"function {self.name!r}: a Jacobian has one output per array of wrt {self.wrt}")
 
@@ -198,6 +207,9 @@ def _has_outputs(model: Model) -> bool:
 _ALL = frozenset(TARGETS)
 _GENERATED = frozenset(("c_double", "c_float", "python", "numpy"))
 _PARAMETER_JACOBIAN_TARGETS = frozenset(("c_double", "casadi"))
+#: The step's Jacobians: Python and CasADi. The C twin (the same chain rule) waits until Frama-C's EVA
+#: can prove it in the suite's time (README, "Proof of no run-time errors").
+_STEP_JACOBIAN_TARGETS = frozenset(("python", "casadi"))
 
 #: The generated functions, in the order they appear in every file.
 FUNCTIONS: tuple[Function, ...] = (
@@ -228,9 +240,18 @@ FUNCTIONS: tuple[Function, ...] = (
     ),
     Function(
         "rk4_jacobians", ("x", "u", "p", "dt"), ("A_d", "B_d"),
-        doc="Jacobians of one RK4 step: A_d = dx_next/dx, B_d = dx_next/du (an EKF's prediction).",
-        python_doc="Jacobians of one RK4 step: A_d = dx_next/dx, B_d = dx_next/du.",
-        targets=frozenset(("casadi",)), jacobian_of="rk4",
+        doc=(
+            "Jacobians of one RK4 step: A_d = dx_next/dx ({MODEL}_NX x {MODEL}_NX), B_d = dx_next/du "
+            "({MODEL}_NX x {MODEL}_NU), row-major (an EKF's prediction)."
+        ),
+        python_doc="Jacobians of one RK4 step: A_d = dx_next/dx (NX rows of NX), B_d = dx_next/du (NX rows of NU).",
+        targets=_STEP_JACOBIAN_TARGETS, jacobian_of="rk4", step_jacobians=True,
+    ),
+    Function(
+        "rk4_and_jacobians", ("x", "u", "p", "dt"), ("x_next", "A_d", "B_d"),
+        doc="One RK4 step and its Jacobians in one pass: x_next as rk4 gives it, A_d and B_d as rk4_jacobians.",
+        python_doc="One RK4 step and its Jacobians in one pass: (x_next, A_d, B_d).",
+        targets=frozenset(("python",)), step_jacobians=True,
     ),
     Function(
         "mixer", ("u", "p"), ("U",),

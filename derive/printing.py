@@ -337,7 +337,8 @@ class PrintedFile:
     ``bodies`` maps every declared function to its printed body: a :class:`Printed` for an
     expression function, a :class:`PrintedStep` for a hoisted step, None for a step that calls
     ``f`` four times. ``ops`` is the operation count text of each function (after CSE);
-    ``literals`` the printed numbers the file's boilerplate uses (0, 1, 0.5, 2, 6).
+    ``literals`` the printed numbers the file's boilerplate uses (0, 1, 0.5, 2, 6). The step's Jacobians
+    have no body (None): each backend's template writes their chain rule around ``f_and_jacobians``.
     """
 
     functions: tuple[Function, ...]
@@ -358,7 +359,7 @@ def _printed(model: Model, k: Kernel, printer: CodePrinter, names: dict) -> Prin
 
 def _print_file(
     model: Model, functions: tuple[Function, ...], make_printer: Callable[[dict[sp.Symbol, str]], CodePrinter],
-    hoist_step: bool,
+    hoist_step: bool, invariant: Callable[[int], str] = lambda i: f"c[{i}]",
 ) -> PrintedFile:
     names = local_names(model)
     printer = make_printer({s: n[0] for s, n in names.items()})
@@ -366,13 +367,17 @@ def _print_file(
     ops: dict[str, str] = {}
     stages = f"{8 * model.nx} for the stages"  # 4 stage updates and the final sum, 2 operations each
     for fn in functions:
-        if not fn.step:
+        if fn.step_jacobians:
+            f_ops = kernel(model, by_name("f_and_jacobians")).ops
+            chain = 3 * 2 * model.nx * model.nx * (model.nx + model.nu)  # three stages multiply A by d xt/d(x, u)
+            bodies[fn.name], ops[fn.name] = None, f"4 x f_and_jacobians ({4 * f_ops}) + {chain} for the chain rule"
+        elif not fn.step:
             body = _printed(model, kernel(model, fn), printer, names)
             bodies[fn.name], ops[fn.name] = body, str(body.ops)
         elif hoist_step:
             symbols = rk4_hoisting(model)[0]
             invariants, stage = _step_kernels(model)
-            hoisted = make_printer({**{s: n[0] for s, n in names.items()}, **{c: f"c[{i}]" for i, c in enumerate(symbols)}})
+            hoisted = make_printer({**{s: n[0] for s, n in names.items()}, **{c: invariant(i) for i, c in enumerate(symbols)}})
             step = PrintedStep(_printed(model, invariants, printer, names), _printed(model, stage, hoisted, names), len(symbols))
             bodies[fn.name] = step
             ops[fn.name] = f"{step.invariants.ops} once + 4 x {step.stage.ops} + {stages}"
@@ -390,5 +395,9 @@ def print_c(model: Model, functions: tuple[Function, ...], precision: str, hoist
 
 
 def print_python(model: Model, functions: tuple[Function, ...], module: str = "math") -> PrintedFile:
-    """A Python file's functions printed with ``math`` (scalar) or ``numpy`` (vectorized)."""
-    return _print_file(model, functions, lambda names: _PyPrinter(names, module), hoist_step=False)
+    """A Python file's functions printed with ``math`` (scalar) or ``numpy`` (vectorized). The scalar
+    RK4 step is hoisted, with the terms of u and p in locals ``c0``, ``c1``, ... (its template writes
+    the four stages inline, on scalar locals); the numpy step calls ``f`` four times."""
+    return _print_file(
+        model, functions, lambda names: _PyPrinter(names, module), hoist_step=module == "math", invariant=lambda i: f"c{i}"
+    )

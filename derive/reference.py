@@ -106,6 +106,8 @@ class Reference:
         fn = self.functions[name]
         if fn.step:
             return [self._rk4(*args)[0]]
+        if fn.step_jacobians:
+            return [value for value, _ in self._step_jacobians(fn, *args)]
         return self._split(fn, self._compiled(name, False)(*args))
 
     def magnitudes(self, name: str, *args: np.ndarray) -> list[np.ndarray]:
@@ -113,10 +115,14 @@ class Reference:
         fn = self.functions[name]
         if fn.step:
             return [self._rk4(*args)[1]]
+        if fn.step_jacobians:
+            return [size for _, size in self._step_jacobians(fn, *args)]
         return self._split(fn, self._compiled(name, True)(*args))
 
     def expected(self, name: str, *args: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """(value, term magnitude) of every output of function ``name``."""
+        if self.functions[name].step_jacobians:
+            return self._step_jacobians(self.functions[name], *args)
         return list(zip(self.evaluate(name, *args), self.magnitudes(name, *args)))
 
     def coupled_step_magnitude(self, x, u, p, dt) -> np.ndarray:
@@ -148,6 +154,65 @@ class Reference:
                 out[rows] = np.where(keep, out[rows] / np.where(keep, norm, 1.0), out[rows])
                 scale[rows] = np.where(keep, scale[rows] / np.where(keep, norm, 1.0), scale[rows])
         return out, scale
+
+
+    def _step_jacobians(self, fn: Function, x, u, p, dt) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(value, magnitude) of each output of a step-Jacobian function: the chain rule through the
+        four RK4 stages on the reference's own f and Jacobians (SymPy's), then the quaternion's
+        projection by the derivative of q/|q|. The magnitude of each entry runs the same recurrence
+        over term magnitudes (how big the products are that the entry sums), with a floor below;
+        x_next is judged as the step itself is (:meth:`coupled_step_magnitude`)."""
+        single = np.ndim(x) == 1
+        x, u, p = (np.asarray(v, dtype=float).reshape(np.shape(v)[0], -1) for v in (x, u, p))
+        nx, count = self.model.nx, x.shape[1]
+        eye = np.zeros((nx, nx + self.model.nu, count))
+        eye[np.arange(nx), np.arange(nx)] = 1.0
+
+        def stage(state):
+            k = self.evaluate("f", state, u, p)[0]
+            (a, b), (a_size, b_size) = self.evaluate("jacobians", state, u, p), self.magnitudes("jacobians", state, u, p)
+            return k, np.concatenate([a, b], axis=1), np.concatenate([a_size, b_size], axis=1)
+
+        k, dk, dk_size = stage(x)
+        k_sum, dk_sum, size_sum = k.copy(), dk.copy(), dk_size.copy()
+        for h, weight in ((dt / 2, 2.0), (dt / 2, 2.0), (dt, 1.0)):
+            m, m_size = eye + h * dk, eye + np.abs(h) * dk_size
+            k, jac, jac_size = stage(x + h * k)
+            dk = np.einsum("imn,mjn->ijn", jac[:, :nx], m)
+            dk[:, nx:] += jac[:, nx:]
+            dk_size = np.einsum("imn,mjn->ijn", jac_size[:, :nx], m_size)
+            dk_size[:, nx:] += jac_size[:, nx:]
+            k_sum, dk_sum, size_sum = k_sum + weight * k, dk_sum + weight * dk, size_sum + weight * dk_size
+        total = eye + dt / 6 * dk_sum
+        total_size = eye + np.abs(dt) / 6 * size_sum
+        x_next = x + dt / 6 * k_sum
+        rows = list(self.model.unit_quaternion)
+        if rows:  # where rk4 renormalizes: x_next's q/|q| and the rows through its derivative
+            norm = np.linalg.norm(x_next[rows], axis=0)
+            keep = norm > 0
+            with np.errstate(invalid="ignore", divide="ignore"):
+                divisor = np.where(keep, norm, 1.0)
+                qn = np.where(keep, x_next[rows] / divisor, x_next[rows])
+                dot = np.einsum("kn,kjn->jn", qn, total[rows])
+                total[rows] = np.where(keep, (total[rows] - qn[:, None, :] * dot[None]) / divisor, total[rows])
+                size_dot = np.einsum("kn,kjn->jn", np.abs(qn), total_size[rows])
+                total_size[rows] = np.where(
+                    keep, (total_size[rows] + np.abs(qn)[:, None, :] * size_dot[None]) / divisor, total_size[rows]
+                )
+                x_next[rows] = qn
+        # An entry whose terms all vanish at the point (dX/dphi at hover) still carries the rounding of
+        # the other entries it is chained with, in an implementation that orders the products
+        # differently (CasADi's 1e-22 there): each entry's magnitude is at least 1e-6 of the point's largest.
+        total_size = np.maximum(total_size, 1e-6 * total_size.max(axis=(0, 1)))
+        out = {
+            "x_next": (x_next, self.coupled_step_magnitude(x, u, p, dt)),
+            "A_d": (total[:, :nx], total_size[:, :nx]),
+            "B_d": (total[:, nx:], total_size[:, nx:]),
+        }
+        results = [out[a] for a in fn.outputs]
+        if single:
+            results = [(v[..., 0], size[..., 0]) for v, size in results]
+        return results
 
 
 @cache

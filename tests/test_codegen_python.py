@@ -17,6 +17,7 @@ from conftest import HOVER, OS4, REQUIRE_TOOLS, ROOT, load, load_numpy, nominal,
 
 from derive.airframes import builtin_airframe
 from derive.catalog import ALL_MODELS, build, default_airframe
+from derive.functions import for_target
 from derive.physics import MODEL_NAMES, build_model
 from derive.reference import DT, random_points, reference, special_points
 
@@ -67,23 +68,20 @@ def _fixed_points(model):
 
 
 def _script(name: str, points) -> str:
-    """A script for both interpreters: evaluates every function, prints JSON with repr floats."""
+    """A script for both interpreters: evaluates every declared function of the generated module
+    (derive.functions, the allocation at the mixer's U), prints JSON with repr floats."""
     rows = json.dumps([[list(map(float, x)), list(map(float, u)), list(map(float, p))] for x, u, p in points])
+    calls = [f"m.{fn.name}({', '.join(fn.inputs)})" for fn in for_target("python", model=build(name))]
     return f"""
 import json
 import sys
 import {name} as m
 print(sys.implementation.name)
 out = []
+dt = {DT!r}
 for x, u, p in json.loads('{rows}'):
-    xd, A, B = m.f_and_jacobians(x, u, p)
-    row = [m.f(x, u, p), m.jacobians(x, u, p)[0], m.jacobians(x, u, p)[1], xd, A, B, m.rk4(x, u, p, {DT!r})]
-    if hasattr(m, "mixer"):
-        U = m.mixer(u, p)
-        row += [U, m.allocate(U, p)]
-    if hasattr(m, "h"):
-        row += [m.h(x, u, p), m.output_jacobians(x, u, p)[0], m.output_jacobians(x, u, p)[1]]
-    out.append(row)
+    U = m.mixer(u, p) if hasattr(m, "mixer") else None
+    out.append([{", ".join(calls)}])
 print(json.dumps(out))
 """
 

@@ -79,9 +79,8 @@ def expected(ref, function: str, args: list) -> list[tuple[np.ndarray, np.ndarra
 
 
 def _checked(target: str, model) -> list[str]:
-    """The functions of ``target`` and ``model`` that the reference evaluates (CasADi's rk4_jacobians
-    has no expressions; tests/test_casadi_backend.py checks it against central differences)."""
-    return [fn.name for fn in for_target(target, model=model) if fn.step or fn.expressions is not None]
+    """The functions of ``target`` and ``model``: the reference evaluates every one."""
+    return [fn.name for fn in for_target(target, model=model)]
 
 
 @pytest.mark.parametrize("implementation", IMPLEMENTATIONS)
@@ -132,3 +131,36 @@ def test_degenerate_quaternion_is_left_alone_by_every_rk4(name, libraries):
         np.testing.assert_allclose(other, c_next, rtol=1e-13, atol=1e-15)
     quaternion = list(model.unit_quaternion)
     assert np.all(c_next[quaternion] == 0.0) and np.all(np.isfinite(c_next))
+    # the step's Jacobians there: the same step, no projection, finite
+    step_next, A_d, B_d = (np.array(a) for a in load(name).rk4_and_jacobians(list(x), list(u), list(p), DT))
+    np.testing.assert_allclose(step_next, c_next, rtol=1e-13, atol=1e-15)
+    assert np.all(np.isfinite(A_d)) and np.all(np.isfinite(B_d))
+
+
+@pytest.mark.parametrize("name", ALL_MODELS)
+def test_step_jacobians_equal_central_differences_of_rk4(name):
+    """The generated Python's rk4_jacobians (the chain rule through the stages) against central
+    differences of its own rk4, at hover and at three random points, column by column. Step h = 1e-6 of
+    each variable's scale (at least 1e-6): the differences' error, truncation h^2 |x'''| / 6 plus
+    rounding eps |x_next| / h, was measured at up to 6e-7 of the column's largest entry (quat_x_real);
+    5e-6 of it is allowed."""
+    model = build(name)
+    c = scalar_evaluator(load(name))
+    samples = random_points(model, 3, seed=7, nominal=nominal(model))
+    hover = special_points(model, nominal(model), HOVER)[0][1:]
+    cases = [hover] + [tuple(v[:, i] for v in samples) for i in range(3)]
+    for x, u, p in cases:
+        A_d, B_d = c(model, "rk4_jacobians", x, u, p, DT)
+        for matrix, vector, which in ((A_d, x, 0), (B_d, u, 1)):
+            for j in range(vector.size):
+                h = 1e-6 * max(1.0, abs(vector[j]))
+                plus, minus = vector.copy(), vector.copy()
+                plus[j] += h
+                minus[j] -= h
+                args_plus = (plus, u) if which == 0 else (x, plus)
+                args_minus = (minus, u) if which == 0 else (x, minus)
+                (up,) = c(model, "rk4", *args_plus, p, DT)
+                (down,) = c(model, "rk4", *args_minus, p, DT)
+                column = (up - down) / (2 * h)
+                scale = np.abs(matrix[:, j]).max() + 1e-12
+                assert np.abs(matrix[:, j] - column).max() <= 5e-6 * scale, (name, "A_d" if which == 0 else "B_d", j)
