@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import difflib
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -28,12 +29,36 @@ def snapshot(root: Path) -> dict[str, bytes]:
 
 @pytest.fixture(scope="module")
 def two_derivations(tmp_path_factory):
-    """`derive generate` run twice into empty folders with different PYTHONHASHSEED values."""
+    """`derive generate` run twice into empty folders with different PYTHONHASHSEED values, at the
+    same time (one core each: a derivation takes half a minute)."""
     a, b = tmp_path_factory.mktemp("seed1"), tmp_path_factory.mktemp("seed2")
-    for root, seed in ((a, "1"), (b, "4242")):
-        result = run_derive("generate", "--root", str(root), seed=seed)
-        assert result.returncode == 0, result.stderr
+    runs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "derive", "generate", "--root", str(root)], cwd=ROOT,
+            env={**os.environ, "PYTHONHASHSEED": seed}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        for root, seed in ((a, "1"), (b, "4242"))
+    ]  # fmt: skip
+    for run in runs:
+        _, stderr = run.communicate()
+        assert run.returncode == 0, stderr
     return a, b
+
+
+def _copy(derivation: Path, root: Path) -> Path:
+    """A checkout-like copy of a fresh derivation at ``root``."""
+    for path, data in snapshot(derivation).items():
+        (root / path).parent.mkdir(parents=True, exist_ok=True)
+        (root / path).write_bytes(data)
+    return root
+
+
+def _reported(stderr: str) -> set[str]:
+    """The files a failed check names: differing, missing or stale."""
+    return set(
+        re.findall(r"^--- (\S+) \(on disk\)$", stderr, re.MULTILINE)
+        + re.findall(r"^(?:missing|stale \(not produced by the derivation\)): (\S+)$", stderr, re.MULTILINE)
+    )
 
 
 def test_derive_is_byte_identical_across_hash_seeds(two_derivations):
@@ -126,41 +151,26 @@ def test_a_comment_only_edit_of_derive_leaves_generated_unchanged(tmp_path):
 
 
 def test_make_check_generated_fails_after_a_hand_edit(two_derivations, tmp_path):
-    """The Makefile target itself, pointed at a copy of the generated tree."""
-    root = tmp_path / "copy"
-    for path, data in snapshot(two_derivations[0]).items():
-        (root / path).parent.mkdir(parents=True, exist_ok=True)
-        (root / path).write_bytes(data)
-    make = ["make", "-s", "-C", str(ROOT), "check-generated", f"ROOT={root}"]
-    assert subprocess.run(make, capture_output=True, text=True, check=False).returncode == 0
+    """The Makefile target itself, pointed at a copy of a fresh derivation with one file edited by
+    hand: it fails and names that file and no other (so the others pass: one derivation, both sides)."""
+    root = _copy(two_derivations[0], tmp_path / "copy")
     target = root / "generated" / "c" / "table6_plus.c"
     target.write_text(target.read_text().replace("xdot[0] =", "xdot[0] = 0*", 1))
+    make = ["make", "-s", "-C", str(ROOT), "check-generated", f"ROOT={root}"]
     result = subprocess.run(make, capture_output=True, text=True, check=False)
-    assert result.returncode != 0 and "generated/c/table6_plus.c" in result.stderr
+    assert result.returncode != 0 and _reported(result.stderr) == {"generated/c/table6_plus.c"}, result.stderr
 
 
-def test_check_fails_after_a_hand_edit(two_derivations, tmp_path):
-    root = tmp_path / "copy"
-    for path, data in snapshot(two_derivations[0]).items():
-        (root / path).parent.mkdir(parents=True, exist_ok=True)
-        (root / path).write_bytes(data)
-    assert run_derive("check", "--root", str(root)).returncode == 0
+def test_check_reports_exactly_a_hand_edit_and_a_stray_file(two_derivations, tmp_path):
+    """`derive check` on a copy with a hand edit and a stray file in generated/ fails, shows the edit,
+    and names those two files and no other."""
+    root = _copy(two_derivations[0], tmp_path / "copy")
     target = root / "docs" / "equations.md"
     target.write_text(target.read_text().replace("Conventions", "Conventionz", 1))
-    result = run_derive("check", "--root", str(root))
-    assert result.returncode == 1
-    assert "docs/equations.md" in result.stderr and "Conventionz" in result.stderr
-
-
-def test_check_reports_a_stray_file_in_generated(two_derivations, tmp_path):
-    root = tmp_path / "copy"
-    for path, data in snapshot(two_derivations[0]).items():
-        (root / path).parent.mkdir(parents=True, exist_ok=True)
-        (root / path).write_bytes(data)
-    (root / "generated").mkdir(exist_ok=True)
     (root / "generated" / "handmade.c").write_text("int x;\n")
     result = run_derive("check", "--root", str(root))
-    assert result.returncode == 1 and "generated/handmade.c" in result.stderr
+    assert result.returncode == 1 and "Conventionz" in result.stderr
+    assert _reported(result.stderr) == {"docs/equations.md", "generated/handmade.c"}, result.stderr
 
 
 def test_failed_write_leaves_files_as_they_were(tmp_path):
