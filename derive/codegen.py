@@ -18,7 +18,7 @@ from derive import render
 from derive.airframes import Airframe
 from derive.functions import FUNCTIONS, Array, Function, by_name, for_target
 from derive.model import Model, short_number
-from derive.printing import Printed, PrintedFile, PrintedStep, print_c, print_python
+from derive.printing import Printed, PrintedFile, PrintedStep, load_order, print_c, print_python
 
 __all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_outputs", "c_rk4_statements", "python_outputs"]
 
@@ -260,7 +260,7 @@ def _python_functions(model: Model, printed: PrintedFile, module: str) -> list[d
             out.append({
                 **entry, "hoisted": True, "quaternion": list(model.unit_quaternion), "lit": printed.literals,
                 "fixed_loads": sorted({load for load in (*body.invariants.loads, *body.stage.loads) if load[1] != "x"},
-                                      key=lambda n: ("xupU".index(n[1]), n[2])),
+                                      key=load_order),
                 "state_loads": [load for load in body.stage.loads if load[1] == "x"],
                 "invariants": {"temps": list(body.invariants.temps), "outputs": list(body.invariants.outputs)},
                 "stage": {"temps": list(body.stage.temps), "outputs": list(body.stage.outputs)}, "nx": model.nx,
@@ -272,7 +272,7 @@ def _python_functions(model: Model, printed: PrintedFile, module: str) -> list[d
         for a, _, e in body.outputs:
             arrays.setdefault(a, []).append(e)
         out.append({
-            **entry, "ops": printed.ops[fn.name], "loads": body.loads, "temps": body.temps,
+            **entry, "loads": body.loads, "temps": body.temps,
             "arrays": [(a, columns.get(a), entries) for a, entries in arrays.items()],
             "batch_shape": ", ".join(f"{a}[0]" for a in fn.inputs),
             "batch_arrays": _batch_arrays(body, columns),

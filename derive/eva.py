@@ -181,6 +181,16 @@ def _target(precision: str) -> codegen.CTarget:
     return next(t for t in codegen.C_TARGETS if t.precision == precision)
 
 
+def _called(model: Model, precision: str, airframe: Airframe | None) -> list[functions.Function]:
+    """What one driver calls: every function but the step (general envelope), or the step alone."""
+    return [fn for fn in analysed_functions(model, precision) if fn.step == (airframe is not None)]
+
+
+def _label(airframe: Airframe | None) -> str:
+    """The envelope's name in reports: "general", or "rk4, <airframe>"."""
+    return f"rk4, {airframe.name}" if airframe else "general"
+
+
 def driver(model: Model, precision: str, airframe: Airframe | None = None) -> render.Output:
     """The analysis entry point ``eva_main`` for ``model`` in ``precision`` ("double" or "float").
 
@@ -195,9 +205,7 @@ def driver(model: Model, precision: str, airframe: Airframe | None = None) -> re
         return repr(float(value)) + suffix
 
     calls = []
-    for fn in analysed_functions(model, precision):
-        if fn.step != (airframe is not None):
-            continue
+    for fn in _called(model, precision, airframe):
         arrays = [*fn.input_arrays(), *fn.output_arrays()]
         calls.append({
             "name": f"{model.name}{target.suffix}_{fn.name}",
@@ -213,7 +221,7 @@ def driver(model: Model, precision: str, airframe: Airframe | None = None) -> re
         "header": f"{model.name}.h",
         "ctype": target.ctype,
         "interval": "Frama_C_float_interval" if precision == "float" else "Frama_C_double_interval",
-        "envelope": f"rk4, {airframe.name}" if airframe else "general",
+        "envelope": _label(airframe),
         "calls": calls,
     }
     kind = f"_step_{airframe.name}" if airframe else ""
@@ -324,11 +332,9 @@ def analyse(
     )
     output = run.stdout + run.stderr
     # eva_main, the functions it calls, and the step's helper: the hoisted stage (double) or f (float).
-    called = [fn for fn in analysed_functions(model, precision) if fn.step == (airframe is not None)]
-    analysed = 1 + len(called) + (airframe is not None)
+    analysed = 1 + len(_called(model, precision, airframe)) + (airframe is not None)
     alarms, finished = parse(output, source.read_text(encoding="utf-8"), source.name, analysed)
-    kind = f"rk4, {airframe.name}" if airframe else "general"
-    return Analysis(model.name, precision, kind, alarms, finished and run.returncode == 0, output)
+    return Analysis(model.name, precision, _label(airframe), alarms, finished and run.returncode == 0, output)
 
 
 def analyses(model: Model, generated_c: Path, work: Path) -> list[Analysis]:
@@ -339,7 +345,6 @@ def analyses(model: Model, generated_c: Path, work: Path) -> list[Analysis]:
 
     frame = builtin_airframe(default_airframe(model.name))
     return [analyse(model, precision, generated_c, work, a) for precision in PRECISIONS for a in (None, frame)]
-
 
 
 def report(result: Analysis) -> str:

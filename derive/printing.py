@@ -307,6 +307,11 @@ def local_names(model: Model) -> dict[sp.Symbol, tuple[str, str, int]]:
     return names
 
 
+def load_order(load: tuple[str, str, int]) -> tuple[int, int]:
+    """The order a body loads its inputs in: x, then u, p and U, each by index."""
+    return "xupU".index(load[1]), load[2]
+
+
 @dataclass(frozen=True)
 class Printed:
     """A printed function body: input loads, temporaries and output assignments, in order."""
@@ -351,7 +356,7 @@ def _printed(model: Model, k: Kernel, printer: CodePrinter, names: dict) -> Prin
     """Print one kernel: loads of the inputs it uses, its temporaries, every output entry."""
     zero = printer.doprint(sp.Float(0))
     used = set().union(*[e.free_symbols for _, e in k.temps], *[e.free_symbols for _, _, e in k.outputs])
-    loads = tuple(sorted((names[s] for s in used if s in names), key=lambda n: ("xupU".index(n[1]), n[2])))
+    loads = tuple(sorted((names[s] for s in used if s in names), key=load_order))
     temps = tuple((str(s), printer.doprint(e)) for s, e in k.temps)
     outs = tuple((a, i, printer.doprint(e) if e != 0 else zero) for a, i, e in k.outputs)
     return Printed(loads, temps, outs, k.ops, zero)

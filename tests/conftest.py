@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import os
 import shutil
 
@@ -30,14 +31,9 @@ def require_tool(program: str, package: str) -> str:
 def pytest_collection_finish(session):
     """Start the slow external checks of the collected tests in the background (tests/background.py)."""
     names = {item.path.name for item in session.items}
-    if "test_misra.py" in names:
-        import test_misra
-
-        test_misra.start_in_background()
-    if "test_eva.py" in names:
-        import test_eva
-
-        test_eva.start_in_background()
+    for module in ("test_misra", "test_eva"):
+        if f"{module}.py" in names:
+            importlib.import_module(module).start_in_background()
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -78,11 +78,6 @@ def expected(ref, function: str, args: list) -> list[tuple[np.ndarray, np.ndarra
     return ref.expected(function, *args)
 
 
-def _checked(target: str, model) -> list[str]:
-    """The functions of ``target`` and ``model``: the reference evaluates every one."""
-    return [fn.name for fn in for_target(target, model=model)]
-
-
 @pytest.mark.parametrize("implementation", IMPLEMENTATIONS)
 def test_every_implementation_matches_the_reference(points, implementation, libraries):
     model, labels, x, u, p = points
@@ -90,7 +85,7 @@ def test_every_implementation_matches_the_reference(points, implementation, libr
     # Inputs rounded to the implementation's precision first, so only the arithmetic is compared.
     x, u, p = (np.asarray(v, dtype=dtype).astype(float) for v in (x, u, p))
     ref = reference(model)
-    for function in _checked(target, model):
+    for function in (fn.name for fn in for_target(target, model=model)):  # the reference evaluates every one
         args = [np.asarray(a, dtype=dtype).astype(float) if np.ndim(a) else a for a in inputs_of(model, function, x, u, p)]
         got = evaluate(implementation, model, function, args, libraries)
         for k, (value, mag) in enumerate(expected(ref, function, args)):
