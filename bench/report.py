@@ -309,6 +309,28 @@ def _simulation_context(results: dict) -> dict:
     }
 
 
+def _step_context(results: dict) -> dict:
+    """The step-and-Jacobians section (bench/stepjac.py): per model and precision, ns per call of each
+    implementation and function with its ratio to ours, and the operation counts."""
+    if "step" not in results:
+        return {"step": []}
+    functions = ["rk4", "rk4_jacobians", "rk4_and_jacobians"]
+    tables = []
+    for name, r in results["step"].items():
+        ours_ops = results["c"][name]["ops"]["ours"] if name in results["c"] else {}
+        for precision in PRECISIONS:
+            rows = []
+            for key, label in (("ours", "ours (generated C)"), ("symforce", "SymForce, symbolic step"), ("casadi", "CasADi codegen")):
+                cells = []
+                for fn in functions:
+                    v, ours = _timing(r, key, precision, fn), _timing(r, "ours", precision, fn)
+                    cells.append("" if v is None else f"**{_ns(v)}**" if key == "ours" else f"{_ns(v)} ({v / ours:.2f})")
+                rows.append({"label": label, "cells": cells})
+            tables.append({"name": name, "precision": precision, "rows": rows})
+        tables[-1]["ops"] = {"ours": {fn: ours_ops.get("double", {}).get(fn, "") for fn in functions}, "symforce": r["ops"]["symforce"]}
+    return {"step": tables, "step_functions": functions}
+
+
 def markdown(results: dict) -> str:
     """The text of docs/benchmarks.md."""
     functions = list(results["functions"])
@@ -351,5 +373,6 @@ def markdown(results: dict) -> str:
         "mcu_target": results["mcu_target"],
         **_real_world_context(results),
         **_simulation_context(results),
+        **_step_context(results),
     }
     return environment().get_template(TEMPLATE).render(**context).rstrip() + "\n"

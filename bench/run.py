@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from bench import cbench, mcu, pybench, realworld, report, simbench, sources
+from bench import cbench, mcu, pybench, realworld, report, simbench, sources, stepjac
 from bench.cbench import CHECK_ROWS, TABLE_ROWS
 from bench.sources import BENCHED
 from derive import casadi_backend as cb
@@ -357,6 +357,9 @@ def run_all(args: argparse.Namespace) -> dict:
         r = c_benchmarks(name, manifest, args, build)
         harnesses[name] = (r.pop("harness"), r.pop("inputs"))
         results["c"][name] = r
+    results["step"] = {
+        name: stepjac.benchmark(name, manifest, build, args.repeats, args.batch_ms, SEED) for name in args.models
+    }
     first = args.models[0]
     harness, (x, u, p) = harnesses[first]
     results["python"] = {

@@ -151,9 +151,12 @@ def sympy_source(model: Model, precision: str) -> Impl:
 # -- CasADi's code generation, from the CasADi backend's functions -------------------------------------
 
 
-def casadi_functions(model: Model, prefix: str) -> dict[str, ca.Function]:
-    """Every benched function from the backend's outputs (f_and_jacobians from those of f and
-    jacobians), matrices densified and transposed so their column-major storage is row-major."""
+def casadi_functions(
+    model: Model, prefix: str, functions: tuple[Function, ...] = BENCHED
+) -> dict[str, ca.Function]:
+    """Every one of ``functions`` from the backend's outputs (f_and_jacobians from those of f and
+    jacobians; one whose outputs the backend lacks is left out), matrices densified and transposed so
+    their column-major storage is row-major."""
     fns = build_functions(model)
     sx = {"x": ca.SX.sym("x", model.nx), "u": ca.SX.sym("u", model.nu), "p": ca.SX.sym("p", model.npar)}
     sx["dt"] = ca.SX.sym("dt")
@@ -168,7 +171,8 @@ def casadi_functions(model: Model, prefix: str) -> dict[str, ca.Function]:
             [sx[a] for a in fn.inputs],
             [row_major(results[a]) for a in fn.outputs],
         )
-        for fn in BENCHED
+        for fn in functions
+        if all(a in results for a in fn.outputs)
     }
 
 
@@ -203,15 +207,16 @@ def _casadi_wrapper(fn: Function, eval_fn: ca.Function, name: str, precision: st
     )
 
 
-def casadi_source(model: Model, precision: str) -> Impl:
-    """CasADi's generated C plus the uniform wrappers, in one translation unit."""
+def casadi_source(model: Model, precision: str, functions: tuple[Function, ...] = BENCHED) -> Impl:
+    """CasADi's generated C plus the uniform wrappers of those of ``functions`` it has, in one
+    translation unit."""
     prefix = _prefix("ca", precision)
-    fns = casadi_functions(model, prefix)
+    fns = casadi_functions(model, prefix, functions)
     code, _ = casadi_code(model, precision, tuple(fns), fns)
-    wrappers = [_casadi_wrapper(fn, fns[fn.name], _symbol(prefix, model, fn), precision) for fn in BENCHED]
+    wrappers = [_casadi_wrapper(fn, fns[fn.name], _symbol(prefix, model, fn), precision) for fn in functions if fn.name in fns]
     text = code + "\n/* Uniform wrappers of bench/run.py */\n" + "\n".join(wrappers)
     label = "CasADi codegen" + (", casadi_real=float" if precision == "float" else "")
-    symbols = {fn.name: _symbol(prefix, model, fn) for fn in BENCHED}
+    symbols = {fn.name: _symbol(prefix, model, fn) for fn in functions if fn.name in fns}
     return Impl("casadi", label, precision, symbols, [(f"{prefix}_{model.name}.c", text, "c")])
 
 

@@ -12,7 +12,10 @@ default settings and its own CSE:
   column-major, so A^T's storage is A row-major, the layout of ours);
 * Python (``PythonConfig()``): the same functions, numpy arrays out.
 
-SymForce has no RK4: the harness composes one around the C++ ``f``, as ours composes its ``f``.
+SymForce has no RK4 of its own. For the main tables the harness composes one around the C++ ``f``,
+as ours composes its ``f``; :func:`generate_step` also writes the step symbolically, four stages of
+``f`` at symbolic stage points, so that SymForce's CSE spans them, and differentiates it for the
+step's Jacobians (bench/stepjac.py times those).
 ``DIR/symforce/manifest.json`` lists the files, function names and SymForce's "Total ops" per function.
 """
 
@@ -118,6 +121,67 @@ def main(out: Path, models: list[str]) -> Path:
     manifest = {"symforce": symforce.__version__, "sympy": sp.__version__, "models": {}}
     for name in models:
         manifest["models"][name] = generate(name, out / name)
+        manifest["models"][name]["step"] = generate_step(name, out / name)
     path = out / "manifest.json"
     path.write_text(json.dumps(manifest, indent=1), encoding="utf-8")
     return path
+
+
+# -- the RK4 step and its Jacobians, SymForce at its best ----------------------------------------------
+
+#: The step functions SymForce generates from symbolic stages (bench/stepjac.py times them).
+STEP_FUNCTIONS = ("rk4", "rk4_and_jacobians")
+
+
+def symbolic_rk4(model, x: sf.Matrix, u: sf.Matrix, p: sf.Matrix, dt: object) -> sf.Matrix:
+    """One RK4 step written out symbolically: the four stages are f at symbolic stage points, so
+    SymForce's CSE shares every subexpression across them (the terms of u and p once, as ours hoists).
+    The quaternion is renormalized without the generated code's guard (|q|^2 > 1e-12), which the
+    benchmark's states near hover never reach."""
+    fixed = {s: u[i] for i, s in enumerate(model.u)}
+    fixed.update({s: p[i] for i, s in enumerate(model.p)})
+
+    def f(state: sf.Matrix) -> sf.Matrix:
+        table = {**fixed, **{s: state[i] for i, s in enumerate(model.x)}}
+        return sf.Matrix(model.nx, 1, [to_symforce(e, table) for e in model.rhs])
+
+    k1 = f(x)
+    k2 = f(x + dt / 2 * k1)
+    k3 = f(x + dt / 2 * k2)
+    k4 = f(x + dt * k3)
+    x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    rows = list(model.unit_quaternion)
+    if rows:
+        norm = sf.sqrt(sum(x_next[i] ** 2 for i in rows))
+        x_next = sf.Matrix(model.nx, 1, [x_next[i] / norm if i in rows else x_next[i] for i in range(model.nx)])
+    return x_next
+
+
+def generate_step(name: str, out: Path) -> dict:
+    """SymForce's C++ ``rk4`` and ``rk4_and_jacobians`` (A_d, B_d by SymForce's own symbolic Jacobian
+    of the symbolic step, as PX4's EKF is generated) of one model; returns the manifest entry."""
+    model = build_model(name)
+    x = sf.Matrix(model.nx, 1, [sf.Symbol(q.name) for q in model.states])
+    u = sf.Matrix(model.nu, 1, [sf.Symbol(q.name) for q in model.inputs])
+    p = sf.Matrix(model.npar, 1, [sf.Symbol(q.name) for q in model.params])
+    dt = sf.Symbol("dt")
+    x_next = symbolic_rk4(model, x, u, p, dt)
+    outputs = {
+        "rk4": Values(x_next=x_next),
+        # transposed: Eigen is column-major, so A_d^T's storage is A_d row-major, the layout of ours
+        "rk4_and_jacobians": Values(x_next=x_next, A_d=x_next.jacobian(x).T, B_d=x_next.jacobian(u).T),
+    }
+    entry: dict = {"cpp": {}, "ops": {}}
+    for fn_name in STEP_FUNCTIONS:
+        cg = codegen.Codegen(
+            Values(x=x, u=u, p=p, dt=dt), outputs[fn_name], codegen.CppConfig(use_maps_for_outputs=True),
+            name=f"{name}_step_{fn_name}",
+        )  # fmt: skip
+        paths = cg.generate_function(output_dir=out / "cpp", skip_directory_nesting=True, namespace="sfbench")
+        header = next(p for p in paths.generated_files if p.suffix == ".h")
+        function = "".join(w.capitalize() for w in f"{name}_step_{fn_name}".split("_"))
+        if not re.search(rf"\b{function}\(", header.read_text(encoding="utf-8")):
+            raise RuntimeError(f"symforce_gen: {header} does not define {function}")
+        entry["cpp"][fn_name] = {"header": str(header), "function": f"sfbench::{function}"}
+        entry["ops"][fn_name] = _total_ops(header)
+    return entry

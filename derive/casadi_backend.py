@@ -51,7 +51,7 @@ import numpy as np
 import sympy as sp
 
 from derive.functions import FUNCTIONS, Function, for_target
-from derive.model import Model
+from derive.model import QUATERNION_MIN_NORM2, Model
 
 __all__ = [
     "BATCH_BLOCK",
@@ -248,8 +248,8 @@ def rk4_step(
     rows = list(unit_quaternion)
     q = x_next[rows]
     norm2 = ca.dot(q, q)
-    # Left unchanged where |q|^2 is not positive (zero or NaN), as the generated C and Python do.
-    scale = ca.if_else(norm2 > 0, 1 / ca.sqrt(norm2), 1)
+    # Left unchanged where |q|^2 is at most QUATERNION_MIN_NORM2 (or NaN), as the generated C and Python do.
+    scale = ca.if_else(norm2 > QUATERNION_MIN_NORM2, 1 / ca.sqrt(norm2), 1)
     parts = [x_next[i] for i in range(x.shape[0])]
     for j, i in enumerate(rows):
         parts[i] = q[j] * scale

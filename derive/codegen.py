@@ -18,7 +18,7 @@ from derive import render
 from derive.airframes import Airframe
 from derive.functions import FUNCTIONS, Array, Function, by_name, for_target
 from derive.model import Model, short_number
-from derive.printing import Printed, PrintedFile, PrintedStep, load_order, print_c, print_python
+from derive.printing import Printed, PrintedChain, PrintedFile, PrintedStep, load_order, print_c, print_python
 
 __all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_outputs", "c_rk4_statements", "python_outputs"]
 
@@ -51,6 +51,16 @@ C_TARGETS = (
     ),
 )  # fmt: skip
 _ZERO_FILL_MIN = 8
+#: Where the four RK4 stages evaluate f (the comments of the step's Jacobians).
+_STAGE_POINTS = ("x", "x + dt/2 k1", "x + dt/2 k2", "x + dt k3")
+#: The step from x to the next stage's point after each stage (none after the last).
+_STAGE_NEXT = ("half_dt", "half_dt", "dt", "")
+
+
+def _row_col(model: Model, array: str, index: int) -> str:
+    """An entry of A_d or B_d as Python indexes a list of rows: ``A_d[1][3]``."""
+    columns = model.nx if array == "A_d" else model.nu
+    return f"{array}[{index // columns}][{index % columns}]"
 
 
 def _quantities(model: Model, prefix: str) -> dict[str, list[dict]]:
@@ -149,21 +159,64 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
                         **_c_body(body, target.ctype, sizes, target.zero_fill_loop)})  # fmt: skip
         elif isinstance(body, PrintedStep):
             stage_name = f"{fname}_{fn.name}_stage"
-            used = {array for _, array, _ in body.stage.loads}
             c = {"const": True, "name": "c", "size": str(body.n_invariants)}
-            out.append({
-                "name": stage_name, "storage": "static ", "ops": str(body.stage.ops), "shape": "expressions",
-                "doc": "The state derivative at x with the terms of u and p precomputed in c (one RK4 stage).",
-                "params": _c_params(model, by_name("f"), (c,)), "unused": [a for a in ("u", "p") if a not in used],
-                **_c_body(body.stage, target.ctype, {"xdot": sizes["x_next"]}, False),
-            })  # fmt: skip
+            out.append(_static_stage(
+                stage_name, "The state derivative at x with the terms of u and p precomputed in c (one RK4 stage).",
+                body.stage, target, _c_params(model, by_name("f"), (c,)), {"xdot": sizes["x_next"]},
+            ))  # fmt: skip
             step = _rk4_context(model, target, stage_name, "c, ", printed.literals)
             out.append({**entry, "shape": "hoisted step", **_c_body(body.invariants, target.ctype, {}, False),
                         "n_invariants": body.n_invariants, "rk4": step})  # fmt: skip
+        elif isinstance(body, PrintedChain):
+            stage_name = f"{fname}_{fn.name}_stage"
+            j = {"const": False, "name": "J", "size": str(body.n_nonzeros)}
+            out.append(_static_stage(
+                stage_name, "f and the varying entries J of [A B] = df/d(x, u) at x (one stage of the step's Jacobians).",
+                body.stage, target, _c_params(model, by_name("f")) + [j], {"xdot": sizes["x_next"], "J": j["size"]},
+            ))  # fmt: skip
+            # The chain rule is a static function both public ones call (one copy of the code; MISRA C
+            # rule 8.7: a public function that its own file calls should have internal linkage).
+            out.append({
+                **entry, "name": _chain_name(fname), "storage": "static ", "shape": "step jacobians",
+                "doc": "The step and its Jacobians (rk4_and_jacobians and rk4_jacobians call it).",
+                "chain": _chain_context(model, target, stage_name, body, printed.literals),
+            })  # fmt: skip
+            out.append({**entry, "shape": "step jacobians, from the chain", "chain_name": _chain_name(fname), "x_next": "x_next"})
+        elif fn.step_jacobians:
+            out.append({**entry, "shape": "step jacobians, from the chain", "chain_name": _chain_name(fname), "x_next": "",
+                        "nx": f"{model.name.upper()}_NX"})  # fmt: skip
         else:
             rk4 = _rk4_context(model, target, f"{fname}_f", "", printed.literals)
             out.append({**entry, "shape": "step", "rk4": rk4})
     return out
+
+
+def _static_stage(name: str, doc: str, stage: Printed, target: CTarget, params: list[dict], sizes: dict[str, str]) -> dict:
+    """A step's static stage function: ``stage`` printed with ``params`` (u or p marked unused if it
+    reads neither), every entry stored."""
+    used = {array for _, array, _ in stage.loads}
+    return {
+        "name": name, "storage": "static ", "ops": str(stage.ops), "shape": "expressions", "doc": doc, "params": params,
+        "unused": [a for a in ("u", "p") if a not in used], **_c_body(stage, target.ctype, sizes, False),
+    }  # fmt: skip
+
+
+def _chain_name(fname: str) -> str:
+    """The static function that holds the step's Jacobians in the file of ``fname``."""
+    return f"{fname}_rk4_chain"
+
+
+def _chain_context(model: Model, target: CTarget, stage: str, body: PrintedChain, literals: dict) -> dict:
+    """What the ``rk4_chain`` macro needs: the stages' statements, the entries no stage reaches, sizes,
+    literals, the quaternion. Every entry is stored, zeros too, in both precisions (never cleared in
+    a loop first): the quaternion's projection reads whole rows, and a static analyser does not
+    unroll a loop over NX x NX entries."""
+    return {
+        **_rk4_context(model, target, stage, "", literals), "nu": f"{model.name.upper()}_NU", "nnz": body.n_nonzeros,
+        "rest": list(body.rest),
+        "stages": [{"at": at, "next": nxt, "locals": loc, "writes": w}
+                   for at, nxt, loc, w in zip(_STAGE_POINTS, _STAGE_NEXT, body.locals, body.writes)],
+    }  # fmt: skip
 
 
 def _rk4_context(model: Model, target: CTarget, stage: str, extra: str, literals: dict | None = None) -> dict:
@@ -241,6 +294,19 @@ def _batch_arrays(printed: Printed, columns: dict[str, int]) -> list[dict]:
     return out
 
 
+def _python_expressions(entry: dict, body: Printed, columns: dict[str, int], inputs: tuple[str, ...]) -> dict:
+    """An expression function of a Python module: loads, temporaries, its arrays (rows of ``columns``)."""
+    arrays: dict[str, list[str]] = {}
+    for a, _, e in body.outputs:
+        arrays.setdefault(a, []).append(e)
+    return {
+        **entry, "loads": body.loads, "temps": body.temps,
+        "arrays": [(a, columns.get(a), entries) for a, entries in arrays.items()],
+        "batch_shape": ", ".join(f"{a}[0]" for a in inputs),
+        "batch_arrays": _batch_arrays(body, columns),
+    }  # fmt: skip
+
+
 def _python_functions(model: Model, printed: PrintedFile, module: str) -> list[dict]:
     """Expression functions first, then the step and its Jacobians (which call ``f`` and
     ``f_and_jacobians``), as the modules read best."""
@@ -266,17 +332,23 @@ def _python_functions(model: Model, printed: PrintedFile, module: str) -> list[d
                 "stage": {"temps": list(body.stage.temps), "outputs": list(body.stage.outputs)}, "nx": model.nx,
             })  # fmt: skip
             continue
+        if isinstance(body, PrintedChain):
+            stage = {
+                "name": f"_{fn.name}_stage", "args": "x, u, p", "step": False, "step_jacobians": False,
+                "doc": "f and the varying entries J of [A B] = df/d(x, u) at x (one stage of the step's Jacobians).",
+                "ops": str(body.stage.ops),
+            }  # fmt: skip
+            out.append(_python_expressions(stage, body.stage, {}, ("x", "u", "p")))
+            out.append({
+                **entry, "quaternion": list(model.unit_quaternion), "lit": printed.literals, "stage": stage["name"],
+                "stages": [{"at": at, "next": nxt, "locals": loc, "writes": [(_row_col(model, a, i), e) for a, i, e in w]}
+                           for at, nxt, loc, w in zip(_STAGE_POINTS, _STAGE_NEXT, body.locals, body.writes)],
+                "ones": [_row_col(model, a, i) for a, i, v in body.rest if v == printed.literals["one"]],
+            })  # fmt: skip
+            continue
         assert isinstance(body, Printed)
         columns = {a.name: a.sizes(model)[1] for a in fn.output_arrays() if len(a.shape) == 2}
-        arrays: dict[str, list[str]] = {}
-        for a, _, e in body.outputs:
-            arrays.setdefault(a, []).append(e)
-        out.append({
-            **entry, "loads": body.loads, "temps": body.temps,
-            "arrays": [(a, columns.get(a), entries) for a, entries in arrays.items()],
-            "batch_shape": ", ".join(f"{a}[0]" for a in fn.inputs),
-            "batch_arrays": _batch_arrays(body, columns),
-        })  # fmt: skip
+        out.append(_python_expressions(entry, body, columns, fn.inputs))
     return out
 
 

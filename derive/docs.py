@@ -7,7 +7,7 @@ import sympy as sp
 from derive import physics, render, rotors
 from derive.airframes import Airframe
 from derive.errata import errata
-from derive.model import Model
+from derive.model import QUATERNION_MIN_NORM2, Model
 from derive.params import OPTION_SECTIONS
 from derive.physics import PARAMS
 
@@ -36,6 +36,7 @@ def _model_context(model: Model, frames_airframe: str) -> dict:
         "singular": model.euler_singular,
         "guard": None if model.cos_theta_guard is None else _tex_number(model.cos_theta_guard),
         "quaternion": bool(model.unit_quaternion),
+        "quaternion_min_norm2": _tex_number(QUATERNION_MIN_NORM2),
         "extra_params": [q.name for q in model.params[len(PARAMS) :]],
         "airframe": frames_airframe,
         "outputs": [(i, q.name, q.tex, q.unit, q.description) for i, q in enumerate(model.outputs)],

@@ -115,6 +115,16 @@ STEP_ROTOR_HOVER_MULTIPLE = 2.0
 
 _ROTOR_SPEEDS = {"Omega1", "Omega2", "Omega3", "Omega4"}
 
+#: The float step Jacobians of a model whose Euler-rate map divides by cos(theta) (``cos_theta_guard``)
+#: are proven on a narrower attitude and rate range: near the singularity each stage multiplies by
+#: terms up to (rate / cos^2 theta) ~ 5e13 at the guard, and four of them exceed float range in the
+#: analysis (at theta 60 degrees with 50 rad/s rates too, since a 10 ms step carries a stage point to the
+#: singularity). Every other function, and the double step Jacobians, keep the whole step envelope.
+EULER_FLOAT_STEP_JACOBIANS = {
+    "theta": Range(-math.radians(75), math.radians(75), "pitch within 75 degrees of level"),
+    **dict.fromkeys(("p", "q", "r"), Range(-20.0, 20.0, "body rates up to 20 rad/s (1150 deg/s)")),
+}
+
 
 def _parameter_ranges(model: Model) -> dict[str, Range]:
     """What the airframe loader accepts for each of ``model``'s parameters."""
@@ -181,9 +191,32 @@ def _target(precision: str) -> codegen.CTarget:
     return next(t for t in codegen.C_TARGETS if t.precision == precision)
 
 
+def _stepping(fn: functions.Function) -> bool:
+    """Whether ``fn`` integrates over dt (the step and its Jacobians), so needs the step envelope."""
+    return fn.step or fn.step_jacobians
+
+
 def _called(model: Model, precision: str, airframe: Airframe | None) -> list[functions.Function]:
-    """What one driver calls: every function but the step (general envelope), or the step alone."""
-    return [fn for fn in analysed_functions(model, precision) if fn.step == (airframe is not None)]
+    """What one driver calls: every function but the stepping ones (general envelope), or those alone."""
+    return [fn for fn in analysed_functions(model, precision) if _stepping(fn) == (airframe is not None)]
+
+
+def _helpers(model: Model, precision: str, airframe: Airframe | None) -> int:
+    """The functions the stepping ones call beside those the driver calls: rk4's stage (double; f in
+    float), and the step Jacobians' chain rule and its stage (static functions, derive/codegen.py)."""
+    if airframe is None:
+        return 0
+    return sum(1 if fn.step else 2 if "x_next" in fn.outputs else 0 for fn in _called(model, precision, airframe))
+
+
+def _narrowed(
+    model: Model, precision: str, fn: functions.Function, bounds: dict[str, list[Range]]
+) -> dict[str, list[Range]]:
+    """``bounds`` for one call: :data:`EULER_FLOAT_STEP_JACOBIANS` applied where it applies."""
+    if not (fn.step_jacobians and precision == "float" and model.cos_theta_guard is not None):
+        return bounds
+    x = [EULER_FLOAT_STEP_JACOBIANS.get(q.name, r) for q, r in zip(model.states, bounds["x"], strict=True)]
+    return {**bounds, "x": x}
 
 
 def _label(airframe: Airframe | None) -> str:
@@ -194,8 +227,9 @@ def _label(airframe: Airframe | None) -> str:
 def driver(model: Model, precision: str, airframe: Airframe | None = None) -> render.Output:
     """The analysis entry point ``eva_main`` for ``model`` in ``precision`` ("double" or "float").
 
-    Without ``airframe``: every function but ``rk4`` over :func:`envelope`. With it: ``rk4`` over
-    :func:`step_envelope` for that airframe.
+    Without ``airframe``: every function but the stepping ones over :func:`envelope`. With it:
+    ``rk4`` and its Jacobians over :func:`step_envelope` for that airframe (the float step Jacobians
+    of an Euler-rate model within :data:`EULER_FLOAT_STEP_JACOBIANS`).
     """
     target = _target(precision)
     bounds = envelope(model) if airframe is None else step_envelope(model, airframe)
@@ -206,6 +240,7 @@ def driver(model: Model, precision: str, airframe: Airframe | None = None) -> re
 
     calls = []
     for fn in _called(model, precision, airframe):
+        ranges = _narrowed(model, precision, fn, bounds)
         arrays = [*fn.input_arrays(), *fn.output_arrays()]
         calls.append({
             "name": f"{model.name}{target.suffix}_{fn.name}",
@@ -213,7 +248,7 @@ def driver(model: Model, precision: str, airframe: Airframe | None = None) -> re
             "arguments": [("&" if a.shape == () and a in fn.output_arrays() else "") + a.name for a in arrays],
             "inputs": [
                 {"name": a.name, "scalar": a.shape == (),
-                 "ranges": [(literal(r.low), literal(r.high)) for r in bounds[a.name]]}
+                 "ranges": [(literal(r.low), literal(r.high)) for r in ranges[a.name]]}
                 for a in fn.input_arrays()
             ],
         })  # fmt: skip
@@ -286,7 +321,7 @@ def _function_at(source: str) -> Callable[[int], str]:
         for first, fn in starts:
             if first <= line:
                 name = fn
-        return name.replace("_rk4_stage", "_rk4")
+        return name.removesuffix("_stage").replace("_rk4_chain", "_rk4_and_jacobians")
 
     return at
 
@@ -331,8 +366,8 @@ def analyse(
         command([entry, source], generated_c), cwd=work, capture_output=True, text=True, check=False
     )
     output = run.stdout + run.stderr
-    # eva_main, the functions it calls, and the step's helper: the hoisted stage (double) or f (float).
-    analysed = 1 + len(_called(model, precision, airframe)) + (airframe is not None)
+    # eva_main, the functions it calls, and the stepping functions' helpers.
+    analysed = 1 + len(_called(model, precision, airframe)) + _helpers(model, precision, airframe)
     alarms, finished = parse(output, source.read_text(encoding="utf-8"), source.name, analysed)
     return Analysis(model.name, precision, _label(airframe), alarms, finished and run.returncode == 0, output)
 

@@ -17,8 +17,9 @@ Jacobians); CasADi differentiates the other function algorithmically, so the two
 the Jacobians independently.
 
 The step's Jacobians (``step_jacobians``: ``rk4_jacobians``, and ``rk4_and_jacobians`` with the step
-itself) have no expressions either: the generated Python applies the chain rule through the four
-stages, calling ``f_and_jacobians`` at each, and CasADi differentiates its ``rk4`` algorithmically.
+itself) have no expressions either: the generated C and Python apply the chain rule through the four
+stages on the structural non-zeros (:mod:`derive.chain`), and CasADi differentiates its ``rk4``
+algorithmically.
 
 Shapes are written with the ``Model``'s dimension names (``NX``, ``NU``, ``NP``, ``NROTORS``) or
 plain numbers; :func:`dims` resolves them for one model.
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
 
 import sympy as sp
 
@@ -176,24 +178,29 @@ class Function:
         return mats
 
 
+# The symbolic Jacobians are cached per model: several functions and every printer ask for them.
+@cache
 def _jacobians(model: Model) -> tuple[sp.MatrixBase, ...]:
-    return model.rhs.jacobian(model.x), model.rhs.jacobian(model.u)
+    return sp.ImmutableMatrix(model.rhs.jacobian(model.x)), sp.ImmutableMatrix(model.rhs.jacobian(model.u))
 
 
+@cache
 def _parameter_jacobian(model: Model) -> tuple[sp.MatrixBase, ...]:
-    return (model.rhs.jacobian(model.p),)
+    return (sp.ImmutableMatrix(model.rhs.jacobian(model.p)),)
 
 
+@cache
 def _output_parameter_jacobian(model: Model) -> tuple[sp.MatrixBase, ...]:
-    return (model.outputs_eq.jacobian(model.p),)
+    return (sp.ImmutableMatrix(model.outputs_eq.jacobian(model.p)),)
 
 
 def _allocation(model: Model) -> tuple[sp.MatrixBase, ...]:
     return (model.allocation * sp.Matrix([q.symbol for q in model.generalized]),)
 
 
+@cache
 def _output_jacobians(model: Model) -> tuple[sp.MatrixBase, ...]:
-    return model.outputs_eq.jacobian(model.x), model.outputs_eq.jacobian(model.u)
+    return sp.ImmutableMatrix(model.outputs_eq.jacobian(model.x)), sp.ImmutableMatrix(model.outputs_eq.jacobian(model.u))
 
 
 def _commands_rotor_speeds(model: Model) -> bool:
@@ -207,9 +214,10 @@ def _has_outputs(model: Model) -> bool:
 _ALL = frozenset(TARGETS)
 _GENERATED = frozenset(("c_double", "c_float", "python", "numpy"))
 _PARAMETER_JACOBIAN_TARGETS = frozenset(("c_double", "casadi"))
-#: The step's Jacobians: Python and CasADi. The C twin (the same chain rule) waits until Frama-C's EVA
-#: can prove it in the suite's time (README, "Proof of no run-time errors").
-_STEP_JACOBIAN_TARGETS = frozenset(("python", "casadi"))
+#: The step's Jacobians: C and Python print one chain rule (derive/chain.py); CasADi differentiates
+#: its rk4. The fused step and Jacobians is C and Python only (in CasADi it would double every model's
+#: compiled library for no new check).
+_STEP_JACOBIAN_TARGETS = frozenset(("c_double", "c_float", "python", "casadi"))
 
 #: The generated functions, in the order they appear in every file.
 FUNCTIONS: tuple[Function, ...] = (
@@ -239,6 +247,12 @@ FUNCTIONS: tuple[Function, ...] = (
         targets=_ALL, step=True,
     ),
     Function(
+        "rk4_and_jacobians", ("x", "u", "p", "dt"), ("x_next", "A_d", "B_d"),
+        doc="One RK4 step and its Jacobians in one pass: x_next as rk4 gives it (to rounding), A_d and B_d as rk4_jacobians.",
+        python_doc="One RK4 step and its Jacobians in one pass: (x_next, A_d, B_d).",
+        targets=_STEP_JACOBIAN_TARGETS - {"casadi"}, step_jacobians=True,
+    ),
+    Function(
         "rk4_jacobians", ("x", "u", "p", "dt"), ("A_d", "B_d"),
         doc=(
             "Jacobians of one RK4 step: A_d = dx_next/dx ({MODEL}_NX x {MODEL}_NX), B_d = dx_next/du "
@@ -246,12 +260,6 @@ FUNCTIONS: tuple[Function, ...] = (
         ),
         python_doc="Jacobians of one RK4 step: A_d = dx_next/dx (NX rows of NX), B_d = dx_next/du (NX rows of NU).",
         targets=_STEP_JACOBIAN_TARGETS, jacobian_of="rk4", step_jacobians=True,
-    ),
-    Function(
-        "rk4_and_jacobians", ("x", "u", "p", "dt"), ("x_next", "A_d", "B_d"),
-        doc="One RK4 step and its Jacobians in one pass: x_next as rk4 gives it, A_d and B_d as rk4_jacobians.",
-        python_doc="One RK4 step and its Jacobians in one pass: (x_next, A_d, B_d).",
-        targets=frozenset(("python",)), step_jacobians=True,
     ),
     Function(
         "mixer", ("u", "p"), ("U",),

@@ -11,7 +11,13 @@ from dataclasses import dataclass, field, replace
 
 import sympy as sp
 
-__all__ = ["Model", "Quantity", "short_number", "symbol"]
+__all__ = ["QUATERNION_MIN_NORM2", "Model", "Quantity", "short_number", "symbol"]
+
+#: Integrators renormalize a unit quaternion after each step where its squared norm exceeds this
+#: (|q| > 1e-6), and leave it as it is below (no attitude can be read from it) or where it is NaN.
+#: The floor bounds 1/|q|, the factor of the renormalization's derivative in the step's Jacobians,
+#: so that a static analyser can prove those finite (README, "Proof of no run-time errors").
+QUATERNION_MIN_NORM2 = 1e-12
 
 
 @dataclass(frozen=True)

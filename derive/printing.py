@@ -20,12 +20,14 @@ from sympy.printing.codeprinter import CodePrinter
 from sympy.printing.precedence import PRECEDENCE, precedence
 from sympy.printing.pycode import PythonCodePrinter
 
+from derive.chain import chain, nonzeros, spell
 from derive.functions import Function, by_name
-from derive.model import Model
+from derive.model import QUATERNION_MIN_NORM2, Model
 
 __all__ = [
     "Kernel",
     "Printed",
+    "PrintedChain",
     "PrintedFile",
     "PrintedStep",
     "kernel",
@@ -336,18 +338,34 @@ class PrintedStep:
 
 
 @dataclass(frozen=True)
+class PrintedChain:
+    """The step's Jacobians (:mod:`derive.chain`), printed: the ``stage`` (f into ``xdot`` and the
+    non-zeros of [A  B] into ``J``, ``n_nonzeros`` of them), then per stage the locals
+    (name, expression) of dk and the assignments (array, index, expression) to A_d and B_d, and the
+    entries no stage reaches (array, index, printed 0 or 1)."""
+
+    stage: Printed
+    n_nonzeros: int
+    locals: tuple[tuple[tuple[str, str], ...], ...]
+    writes: tuple[tuple[tuple[str, int, str], ...], ...]
+    rest: tuple[tuple[str, int, str], ...]
+
+
+@dataclass(frozen=True)
 class PrintedFile:
     """Everything one generated file needs from the printer, in one call.
 
     ``bodies`` maps every declared function to its printed body: a :class:`Printed` for an
     expression function, a :class:`PrintedStep` for a hoisted step, None for a step that calls
     ``f`` four times. ``ops`` is the operation count text of each function (after CSE);
-    ``literals`` the printed numbers the file's boilerplate uses (0, 1, 0.5, 2, 6). The step's Jacobians
-    have no body (None): each backend's template writes their chain rule around ``f_and_jacobians``.
+    ``literals`` the printed numbers the file's boilerplate uses (0, 1, 0.5, 2, 6, and the
+    quaternion's renormalization floor). The fused step
+    and Jacobians (``rk4_and_jacobians``) is a :class:`PrintedChain`; ``rk4_jacobians`` has no body
+    (None): it calls the fused function.
     """
 
     functions: tuple[Function, ...]
-    bodies: dict[str, Printed | PrintedStep | None]
+    bodies: dict[str, Printed | PrintedStep | PrintedChain | None]
     ops: dict[str, str]
     literals: dict[str, str]
 
@@ -362,20 +380,54 @@ def _printed(model: Model, k: Kernel, printer: CodePrinter, names: dict) -> Prin
     return Printed(loads, temps, outs, k.ops, zero)
 
 
+def _stage_kernel(model: Model) -> Kernel:
+    """One stage of the step's Jacobians: f into ``xdot`` and the varying entries of [A  B] into ``J``
+    (:func:`derive.chain.nonzeros`), taken from the CSE of ``f_and_jacobians`` with the temporaries
+    nothing else needs dropped (one CSE less per model; the same code as a CSE of the subset)."""
+    full = kernel(model, by_name("f_and_jacobians"))
+    entries = {("xdot", i): ("xdot", i) for i in range(model.nx)}
+    for k, (i, c) in enumerate(nonzeros(model)):
+        entries[("A", i * model.nx + c) if c < model.nx else ("B", i * model.nu + c - model.nx)] = ("J", k)
+    picked = {entries[a, i]: e for a, i, e in full.outputs if (a, i) in entries}
+    outputs = tuple((*name, picked[name]) for name in sorted(picked, key=lambda n: (n[0] != "xdot", n[1])))
+    needed = set().union(*[e.free_symbols for _, _, e in outputs])
+    temps = []
+    for symbol, e in reversed(full.temps):
+        if symbol in needed:
+            temps.append((symbol, e))
+            needed |= e.free_symbols
+    temps.reverse()
+    return Kernel("rk4_jacobians_stage", tuple(temps), outputs, _count_ops([e for _, e in temps] + [e for _, _, e in outputs]))
+
+
+def _printed_chain(
+    model: Model, printer: CodePrinter, names: dict, element: Callable[[str, int], str], fused: bool
+) -> tuple[PrintedChain | None, str]:
+    """The step's Jacobians printed (None for ``rk4_jacobians``, which calls the fused function) and
+    the op count text; ``element(array, index)`` writes an entry of A_d or B_d in the language."""
+    k = _stage_kernel(model)
+    spelled = spell(chain(model), lambda v: printer.doprint(sp.Float(v)), element)
+    # the stage loops: xt (2 per entry), k_sum and xt (4, twice), x_next (3)
+    ops = f"4 x stage ({4 * k.ops}) + {spelled.ops} for the chain rule + {13 * model.nx} for the stages"
+    if not fused:
+        return None, ops
+    body = PrintedChain(_printed(model, k, printer, names), len(k.outputs) - model.nx, spelled.locals, spelled.writes, spelled.rest)
+    return body, ops
+
+
 def _print_file(
     model: Model, functions: tuple[Function, ...], make_printer: Callable[[dict[sp.Symbol, str]], CodePrinter],
     hoist_step: bool, invariant: Callable[[int], str] = lambda i: f"c[{i}]",
+    element: Callable[[str, int], str] = lambda array, i: f"{array}[{i}]",
 ) -> PrintedFile:
     names = local_names(model)
     printer = make_printer({s: n[0] for s, n in names.items()})
-    bodies: dict[str, Printed | PrintedStep | None] = {}
+    bodies: dict[str, Printed | PrintedStep | PrintedChain | None] = {}
     ops: dict[str, str] = {}
     stages = f"{8 * model.nx} for the stages"  # 4 stage updates and the final sum, 2 operations each
     for fn in functions:
         if fn.step_jacobians:
-            f_ops = kernel(model, by_name("f_and_jacobians")).ops
-            chain = 3 * 2 * model.nx * model.nx * (model.nx + model.nu)  # three stages multiply A by d xt/d(x, u)
-            bodies[fn.name], ops[fn.name] = None, f"4 x f_and_jacobians ({4 * f_ops}) + {chain} for the chain rule"
+            bodies[fn.name], ops[fn.name] = _printed_chain(model, printer, names, element, "x_next" in fn.outputs)
         elif not fn.step:
             body = _printed(model, kernel(model, fn), printer, names)
             bodies[fn.name], ops[fn.name] = body, str(body.ops)
@@ -389,7 +441,8 @@ def _print_file(
         else:
             f_ops = kernel(model, by_name("f")).ops
             bodies[fn.name], ops[fn.name] = None, f"4 x f ({4 * f_ops}) + {stages}"
-    literals = {k: printer.doprint(sp.Float(v)) for k, v in (("zero", 0), ("one", 1), ("half", 0.5), ("two", 2), ("six", 6))}
+    constants = (("zero", 0), ("one", 1), ("half", 0.5), ("two", 2), ("six", 6), ("qn2_min", QUATERNION_MIN_NORM2))
+    literals = {k: printer.doprint(sp.Float(v)) for k, v in constants}
     return PrintedFile(functions, bodies, ops, literals)
 
 
@@ -402,7 +455,14 @@ def print_c(model: Model, functions: tuple[Function, ...], precision: str, hoist
 def print_python(model: Model, functions: tuple[Function, ...], module: str = "math") -> PrintedFile:
     """A Python file's functions printed with ``math`` (scalar) or ``numpy`` (vectorized). The scalar
     RK4 step is hoisted, with the terms of u and p in locals ``c0``, ``c1``, ... (its template writes
-    the four stages inline, on scalar locals); the numpy step calls ``f`` four times."""
+    the four stages inline, on scalar locals); the numpy step calls ``f`` four times. A_d and B_d
+    are lists of rows (``A_d[i][j]``)."""
+    columns = {"A_d": model.nx, "B_d": model.nu}
+
+    def element(array: str, i: int) -> str:
+        return f"{array}[{i // columns[array]}][{i % columns[array]}]"
+
     return _print_file(
-        model, functions, lambda names: _PyPrinter(names, module), hoist_step=module == "math", invariant=lambda i: f"c{i}"
+        model, functions, lambda names: _PyPrinter(names, module), hoist_step=module == "math",
+        invariant=lambda i: f"c{i}", element=element,
     )

@@ -20,7 +20,7 @@ import numpy as np
 import sympy as sp
 
 from derive.functions import FUNCTIONS, Function, by_name
-from derive.model import Model
+from derive.model import QUATERNION_MIN_NORM2, Model
 
 __all__ = [
     "DT",
@@ -150,7 +150,7 @@ class Reference:
         if rows:
             norm = np.linalg.norm(out[rows], axis=0)
             with np.errstate(invalid="ignore", divide="ignore"):
-                keep = norm > 0
+                keep = np.sum(out[rows] ** 2, axis=0) > QUATERNION_MIN_NORM2
                 out[rows] = np.where(keep, out[rows] / np.where(keep, norm, 1.0), out[rows])
                 scale[rows] = np.where(keep, scale[rows] / np.where(keep, norm, 1.0), scale[rows])
         return out, scale
@@ -189,7 +189,7 @@ class Reference:
         rows = list(self.model.unit_quaternion)
         if rows:  # where rk4 renormalizes: x_next's q/|q| and the rows through its derivative
             norm = np.linalg.norm(x_next[rows], axis=0)
-            keep = norm > 0
+            keep = np.sum(x_next[rows] ** 2, axis=0) > QUATERNION_MIN_NORM2
             with np.errstate(invalid="ignore", divide="ignore"):
                 divisor = np.where(keep, norm, 1.0)
                 qn = np.where(keep, x_next[rows] / divisor, x_next[rows])

@@ -59,6 +59,7 @@ def pytest_addoption(parser):
 import ctypes
 import importlib.util
 import subprocess
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -123,9 +124,24 @@ class CLibrary:
         return outs
 
 
+def compile_objects(cc: str, flags: list[str], sources: list[Path], folder: Path) -> list[Path]:
+    """Every source compiled to ``folder/<stem>.o`` with ``flags``, one translation unit per core;
+    each must compile without a diagnostic."""
+
+    def one(src: Path) -> Path:
+        obj = folder / f"{src.stem}.o"
+        result = subprocess.run([cc, *flags, "-c", str(src), "-o", str(obj)], capture_output=True, text=True, check=False)
+        assert result.returncode == 0 and result.stderr == "", f"{src.name}:\n{result.stderr}"
+        return obj
+
+    with ThreadPoolExecutor(max_workers=os.cpu_count()) as pool:
+        return list(pool.map(one, sources))
+
+
 def build_c_library(sources: list[Path], out: Path, precision: str, include: Path = GENERATED_C, functions=None):
     cc = require_tool("gcc", "gcc")
-    cmd = [cc, *STRICT, "-O2", "-fPIC", "-shared", f"-I{include}", *map(str, sources), "-o", str(out), "-lm"]
+    objects = compile_objects(cc, [*STRICT, "-O2", "-fPIC", f"-I{include}"], sources, out.parent)
+    cmd = [cc, "-shared", *map(str, objects), "-o", str(out), "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)
     assert result.returncode == 0 and result.stderr == "", result.stderr
     return CLibrary(out, precision, functions)

@@ -121,6 +121,14 @@ def test_rk4_output_may_alias_its_input(libraries):
     inout = np.ascontiguousarray(x, dtype=np.float64)
     lib._call("quat_x_rk4", inout, np.ascontiguousarray(u), np.ascontiguousarray(p), 0.01, inout)
     np.testing.assert_array_equal(inout, expected)
+    # the step with its Jacobians too (x_next may be x; A_d and B_d as without the aliasing)
+    step, A_d, B_d = lib.evaluate(model, "rk4_and_jacobians", x, u, p, 0.01)
+    inout = np.ascontiguousarray(x, dtype=np.float64)
+    A, B = np.zeros(model.nx * model.nx), np.zeros(model.nx * model.nu)
+    lib._call("quat_x_rk4_and_jacobians", inout, np.ascontiguousarray(u), np.ascontiguousarray(p), 0.01, inout, A, B)
+    np.testing.assert_array_equal(inout, step)
+    np.testing.assert_array_equal(A.reshape(A_d.shape), A_d)
+    np.testing.assert_array_equal(B.reshape(B_d.shape), B_d)
 
 
 def test_headers_link_from_cpp(tmp_path):

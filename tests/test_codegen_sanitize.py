@@ -11,14 +11,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import nominal, require_tool
+from conftest import compile_objects, nominal, require_tool
 
 from derive.catalog import ALL_MODELS, build
 from derive.functions import for_target
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated" / "c"
-SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g", "-O1"]
+#: -g1: line tables, which the sanitizers' reports need; full -g makes gcc track every local of the
+#: step's Jacobians (thousands of them) and compiles 3 times slower (quat_x_dc.c: 17.5 s, 5.2 s with -g1).
+#: -O0: the instrumentation checks the same at every level, and -O1 compiles the step's Jacobians 2.5
+#: (gcc) to 3.7 (clang) times slower (quat_x_dc.c with -g1: gcc 5.0 s against 2.0 s, clang 8.9 against 2.4 s).
+SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g1", "-O0"]
 
 
 def _call(model, fn, real: str, sfx: str) -> list[str]:
@@ -110,13 +114,11 @@ def test_sanitizers_stay_silent_on_extreme_inputs(tmp_path, compiler, package, p
     driver = tmp_path / "driver.c"
     driver.write_text(_driver(precision))
     suffix = "" if precision == "double" else "_f32"
-    srcs = [str(GENERATED / f"{name}{suffix}.c") for name in ALL_MODELS]
+    srcs = [driver] + [GENERATED / f"{name}{suffix}.c" for name in ALL_MODELS]
     exe = tmp_path / "driver"
-    build = subprocess.run(
-        [cc, "-std=c99", *SANITIZE, f"-I{GENERATED}", str(driver), *srcs, "-o", str(exe), "-lm"],
-        capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    assert build.returncode == 0, build.stderr
+    objects = compile_objects(cc, ["-std=c99", *SANITIZE, f"-I{GENERATED}"], srcs, tmp_path)
+    link = subprocess.run([cc, *SANITIZE, *map(str, objects), "-o", str(exe), "-lm"], capture_output=True, text=True, check=False)
+    assert link.returncode == 0, link.stderr
     run = subprocess.run(
         [str(exe)], input=_cases(precision), capture_output=True, check=False, timeout=300,
         env={"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0", "UBSAN_OPTIONS": "print_stacktrace=1"},

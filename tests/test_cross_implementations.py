@@ -69,13 +69,54 @@ def evaluate(implementation: str, model, function: str, args: list, libraries) -
     return [o if o.ndim == 2 else np.moveaxis(o, 0, -1) for o in out]
 
 
-def expected(ref, function: str, args: list) -> list[tuple[np.ndarray, np.ndarray]]:
+def expected(ref, function: str, args: list, coupled_jacobians: bool = False) -> list[tuple[np.ndarray, np.ndarray]]:
     """The reference's (value, magnitude) pairs; a step is judged on the coupled magnitude
     |x| + dt max|f terms| (Reference.coupled_step_magnitude): rounding in one entry of f reaches
-    every entry of the step through the stages."""
+    every entry of the step through the stages.
+
+    With ``coupled_jacobians`` (the float C), each of the step's Jacobians is judged on its own scale
+    at the point, the largest term magnitude of any of its entries (at least 1 in A_d, its diagonal):
+    a float stage point xt is off by an ulp of x, which moves every entry of the next stage's
+    Jacobians by that ulp times their derivatives (table6_plus: A_d[8][3] = -4.3e-4 off by 8e-9 at
+    one of the 2000 points, 2.3e-7 of A_d's scale of 1)."""
     if by_name(function).step:
         return [(value, ref.coupled_step_magnitude(*args)) for value in ref.evaluate(function, *args)]
-    return ref.expected(function, *args)
+    pairs = ref.expected(function, *args)
+    if coupled_jacobians and by_name(function).step_jacobians:
+        return [
+            (value, np.broadcast_to(size.reshape(-1, size.shape[-1]).max(axis=0), size.shape)) if value.ndim == 3 else (value, size)
+            for value, size in pairs
+        ]
+    return pairs
+
+
+def _one_ulp_sensitivity(ref, function: str, k: int, args: list, column: int, scale: float) -> float:
+    """How far output ``k`` of the exact ``function`` moves, relative to ``scale``, when one entry of x moves
+    by one float ulp, the largest over the entries and both directions: what a float evaluation cannot avoid."""
+    x, rest = args[0][:, column], [a[:, column] if np.ndim(a) else a for a in args[1:]]
+    base = ref.evaluate(function, x, *rest)[k]
+    worst = 0.0
+    for j in range(x.size):
+        for direction in (np.inf, -np.inf):
+            moved = x.copy()
+            moved[j] = float(np.nextafter(np.float32(x[j]), np.float32(direction)))
+            worst = max(worst, float(np.abs(ref.evaluate(function, moved, *rest)[k] - base).max()) / scale)
+    return worst
+
+
+def _within_float_conditioning(ref, function, k, args, per_point, mag, tol) -> np.ndarray:
+    """The float C's step Jacobians where they miss ``tol``: accepted (error set to 0) where the exact
+    Jacobians move by more than that error under one float ulp of a single state entry, and the error
+    stays below 50 tol (a wrong entry would be off by far more). Only the
+    singular Euler attitude does that among the test points (theta = 90 degrees of the rigid models:
+    A_d moves by 3.4e-4 of its term scale, 6.9e4, and the float C is off by 1.9e-4; B_d by 1.0e-4 and 4.0e-5)."""
+    out = per_point.copy()
+    for column in np.flatnonzero(per_point > tol):
+        scale = float(mag[..., column].max())
+        if per_point[column] <= min(50 * tol, _one_ulp_sensitivity(ref, function, k, args, column, scale)):
+            out[column] = 0.0
+    assert np.count_nonzero(out != per_point) <= 1 + len(per_point) // 1000, "too many ill-conditioned points"
+    return out
 
 
 @pytest.mark.parametrize("implementation", IMPLEMENTATIONS)
@@ -88,10 +129,12 @@ def test_every_implementation_matches_the_reference(points, implementation, libr
     for function in (fn.name for fn in for_target(target, model=model)):  # the reference evaluates every one
         args = [np.asarray(a, dtype=dtype).astype(float) if np.ndim(a) else a for a in inputs_of(model, function, x, u, p)]
         got = evaluate(implementation, model, function, args, libraries)
-        for k, (value, mag) in enumerate(expected(ref, function, args)):
+        for k, (value, mag) in enumerate(expected(ref, function, args, coupled_jacobians=implementation == "c_float")):
             assert got[k].shape == value.shape, f"{model.name} {implementation} {function}: shape"
             err = relative_error(got[k], value, mag)
             per_point = err.reshape(-1, err.shape[-1]).max(axis=0)
+            if implementation == "c_float" and by_name(function).step_jacobians:
+                per_point = _within_float_conditioning(ref, function, k, args, per_point, mag, tol)
             bad = int(per_point.argmax())
             assert per_point[bad] <= tol, (
                 f"{model.name} {implementation} {function} output {k} at {labels[bad]}: "
@@ -102,7 +145,7 @@ def test_every_implementation_matches_the_reference(points, implementation, libr
 def test_generated_c_equals_casadi_directly(points, libraries):
     model, _, x, u, p = points
     ref = reference(model)
-    for function in ("f", "jacobians", "rk4") + (("h", "output_jacobians") if model.ny else ()):
+    for function in ("f", "jacobians", "rk4", "rk4_jacobians") + (("h", "output_jacobians") if model.ny else ()):
         args = inputs_of(model, function, x, u, p)
         mine = evaluate("c_double", model, function, args, libraries)
         theirs = evaluate("casadi", model, function, args, libraries)
@@ -111,12 +154,16 @@ def test_generated_c_equals_casadi_directly(points, libraries):
             assert relative_error(a, b, mag).max() <= 2e-12, f"{model.name} C vs CasADi {function}"
 
 
+@pytest.mark.parametrize("qw", [0.0, 1e-7], ids=["zero", "below the floor"])
 @pytest.mark.parametrize("name", ["quat_plus", "quat_x", "quat_x_real"])
-def test_degenerate_quaternion_is_left_alone_by_every_rk4(name, libraries):
-    """A zero quaternion cannot be renormalized: C, Python, numpy and CasADi all leave it as it is."""
+def test_degenerate_quaternion_is_left_alone_by_every_rk4(name, qw, libraries):
+    """A quaternion at or below the renormalization floor (|q|^2 <= 1e-12; here 0 and about 1e-14)
+    holds no attitude: C, Python, numpy and CasADi all leave it as it is, and the step's Jacobians
+    there (C and Python) are the step's without the projection, as the reference computes them."""
     model = build(name)
     x = np.zeros(model.nx)
     x[model.indices("p", "q", "r")] = [0.5, -0.2, 0.1]
+    x[model.unit_quaternion[0]] = qw
     u, p = np.full(model.nu, 200.0), np.array(load(name).DEFAULT_PARAMS)
     (c_next,) = libraries["double"].evaluate(model, "rk4", x, u, p, DT)
     py_next = np.array(load(name).rk4(list(x), list(u), list(p), DT))
@@ -125,22 +172,26 @@ def test_degenerate_quaternion_is_left_alone_by_every_rk4(name, libraries):
     for other in (py_next, np_next, ca_next[:, 0]):
         np.testing.assert_allclose(other, c_next, rtol=1e-13, atol=1e-15)
     quaternion = list(model.unit_quaternion)
-    assert np.all(c_next[quaternion] == 0.0) and np.all(np.isfinite(c_next))
-    # the step's Jacobians there: the same step, no projection, finite
-    step_next, A_d, B_d = (np.array(a) for a in load(name).rk4_and_jacobians(list(x), list(u), list(p), DT))
-    np.testing.assert_allclose(step_next, c_next, rtol=1e-13, atol=1e-15)
-    assert np.all(np.isfinite(A_d)) and np.all(np.isfinite(B_d))
+    assert np.all(np.abs(c_next[quaternion]) < 2e-7) and np.all(np.isfinite(c_next))  # not scaled to |q| = 1
+    ref = reference(model)
+    expected_jacobians = ref.expected("rk4_and_jacobians", x, u, p, DT)
+    for got in (libraries["double"].evaluate(model, "rk4_and_jacobians", x, u, p, DT),
+                [np.array(a) for a in load(name).rk4_and_jacobians(list(x), list(u), list(p), DT)]):  # fmt: skip
+        np.testing.assert_allclose(got[0], c_next, rtol=1e-13, atol=1e-15)
+        for value, (exact, size) in zip(got[1:], expected_jacobians[1:], strict=True):
+            assert np.all(np.isfinite(value)) and relative_error(value, exact, size).max() <= 1e-12
 
 
+@pytest.mark.parametrize("implementation", ["python", "c_double"])
 @pytest.mark.parametrize("name", ALL_MODELS)
-def test_step_jacobians_equal_central_differences_of_rk4(name):
-    """The generated Python's rk4_jacobians (the chain rule through the stages) against central
-    differences of its own rk4, at hover and at three random points, column by column. Step h = 1e-6 of
+def test_step_jacobians_equal_central_differences_of_rk4(name, implementation, libraries):
+    """The generated Python's and double C's rk4_jacobians (the chain rule through the stages) against
+    central differences of their own rk4, at hover and at three random points, column by column. Step h = 1e-6 of
     each variable's scale (at least 1e-6): the differences' error, truncation h^2 |x'''| / 6 plus
     rounding eps |x_next| / h, was measured at up to 6e-7 of the column's largest entry (quat_x_real);
     5e-6 of it is allowed."""
     model = build(name)
-    c = scalar_evaluator(load(name))
+    c = scalar_evaluator(load(name)) if implementation == "python" else libraries["double"].evaluate
     samples = random_points(model, 3, seed=7, nominal=nominal(model))
     hover = special_points(model, nominal(model), HOVER)[0][1:]
     cases = [hover] + [tuple(v[:, i] for v in samples) for i in range(3)]

@@ -3,7 +3,7 @@ the operating envelope (derive/eva.py, README section "Proof of no run-time erro
 
 EVA is abstract interpretation: an analysis without alarms means no input in the envelope makes any
 operation of the analysed code non-finite, index out of bounds or read an uninitialized value. The
-48 runs (12 models, double and float, the general envelope and rk4's) take about 40 s of CPU, so
+48 runs (12 models, double and float, the general envelope and the step's) take about 60 s of CPU, so
 they start in the background when the suite is collected (conftest.py), beside the MISRA check.
 Seeded faults show that the check finds what it should, so it cannot pass by not running.
 """
@@ -176,6 +176,26 @@ def test_the_step_envelope_holds_the_airframe_and_its_rotor_speeds(name):
     assert (step["dt"][0].low, step["dt"][0].high) == (0.0, 0.01)
 
 
+@pytest.mark.parametrize("name", ["rigid_plus", "rigid_x", "rigid_x_real", "quat_x"])
+def test_only_the_float_euler_step_jacobians_get_the_narrower_range(name):
+    """The rigid models' float rk4_jacobians and rk4_and_jacobians see theta within 75 degrees and rates
+    within 20 rad/s; their rk4, their double twins and quat_x (no cos(theta) map) keep the step envelope."""
+    model, frame = build(name), builtin_airframe(default_airframe(name))
+    for precision in ("double", "float"):
+        text = eva.driver(model, precision, frame).text
+        blocks = text.split("\n    {\n")[1:]
+        called = [re.search(r"^        \w+?_(rk4\w*)\(", block, re.MULTILINE).group(1) for block in blocks]
+        assert sorted(called) == ["rk4", "rk4_and_jacobians", "rk4_jacobians"], called
+        for function, block in zip(called, blocks, strict=True):
+            narrow = name.startswith("rigid") and precision == "float" and function != "rk4"
+            for index, (state, r) in enumerate(zip(model.state_names, eva.step_envelope(model, frame)["x"], strict=True)):
+                expected = eva.EULER_FLOAT_STEP_JACOBIANS.get(state, r) if narrow else r
+                pattern = rf"^        x\[{index}\] = Frama_C_\w+_interval\(([^,]+), ([^)]+)\);"
+                low, high = re.search(pattern, block, re.MULTILINE).groups()
+                assert float(low.rstrip("F")) == pytest.approx(expected.low, rel=1e-7), (precision, function, state)
+                assert float(high.rstrip("F")) == pytest.approx(expected.high, rel=1e-7), (precision, function, state)
+
+
 def _dc_airframe_with_jr(value: float):
     import tomllib
 
@@ -225,6 +245,11 @@ def test_readme_states_the_envelope():
         assert rows[names].strip() == f"{_plain(r.low)} to {_plain(r.high)}", names
     assert rows["U"].strip() == f"{_plain(eva.GENERALIZED.low)} to {_plain(eva.GENERALIZED.high)}"
     assert rows["dt"].strip() == f"{_plain(eva.STEP.low)} to {_plain(eva.STEP.high)}"
+    narrowed: dict[eva.Range, list[str]] = {}
+    for name, r in eva.EULER_FLOAT_STEP_JACOBIANS.items():
+        narrowed.setdefault(r, []).append(name)
+    for r, names in narrowed.items():
+        assert rows[", ".join(names)].strip() == f"{_plain(r.low)} to {_plain(r.high)}", names
     assert "from half to twice the airframe's value" in section and eva.STEP_PARAMETER_FACTOR == 2.0
     assert "python -m derive.eva" in section and "make eva" in section
 

@@ -233,20 +233,30 @@ def test_symbol_check_sees_heap_and_software_double(tmp_path):
     assert {"malloc", "free", "__aeabi_f2d", "__aeabi_dmul"} <= set(_forbidden(_symbols(obj)))
 
 
+def _stack_bound(name: str) -> int:
+    """Bytes of stack a float function may use: under 1 KiB, but the step's Jacobians' chain rule under
+    4 KiB. Its working set grows with the model (two stages' non-zeros of dk, one stage's J, three
+    state vectors): measured with gcc 12 at -O2 from 744 bytes (table6_plus) to 2088 (quat_x_dc)."""
+    return 4096 if name.endswith("_f32_rk4_chain") else 1024
+
+
 def test_firmware_size_lists_code_and_stack_of_every_function(build):
     table = _make("firmware-size", f"FIRMWARE_BUILD={build}").stdout
     rows = {}
     for line in table.splitlines():
         if match := re.fullmatch(r"(\w+)\s+(\d+)\s+(\d+) (static|dynamic|bounded)\S*", line):
             rows[match[1]] = (int(match[2]), int(match[3]))
+    # every declared function, and the two static functions of the step's Jacobians: the chain rule
+    # (rk4_jacobians and rk4_and_jacobians call it) and its stage (f and J at a point)
     expected = [
-        f"{model}_f32_{fn.name}"
+        f"{model}_f32_{name}"
         for model in ALL_MODELS
         for fn in functions.for_target("c_float", model=catalog.build(model))
+        for name in ((fn.name, "rk4_chain", f"{fn.name}_stage") if "x_next" in fn.outputs and fn.step_jacobians else (fn.name,))
     ]
     for name in expected:
         code, stack = rows[name]
-        assert code > 0 and 0 <= stack < 1024, (name, code, stack)
+        assert code > 0 and 0 <= stack < _stack_bound(name), (name, code, stack)
     assert sorted(rows) == sorted(expected)
 
 

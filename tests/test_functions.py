@@ -150,5 +150,5 @@ def test_every_target_lists_what_the_generated_files_contain():
         assert found == declared
     module = codegen.python_outputs(model, builtin_airframe())[0].text
     assert {fn.name for fn in for_target("python", model=model)} == {
-        line[4:].split("(")[0] for line in module.splitlines() if line.startswith("def ")
+        line[4:].split("(")[0] for line in module.splitlines() if line.startswith("def ") and not line.startswith("def _")
     }

@@ -1,0 +1,95 @@
+"""The RK4 step and its Jacobians (an EKF's prediction) beside SymForce and CasADi, each at its best.
+
+* ours: the generated ``rk4``, ``rk4_jacobians`` and ``rk4_and_jacobians`` (derive/chain.py: the chain
+  rule through the four stages on the structural non-zeros);
+* SymForce: ``rk4`` written out symbolically, four stages of f at symbolic stage points, so that its
+  CSE shares subexpressions across the stages, and ``rk4_and_jacobians`` from SymForce's symbolic
+  Jacobian of that step (bench/symforce_gen.py, :func:`~bench.symforce_gen.generate_step`; the way
+  PX4's EKF prediction is generated); its ``rk4_jacobians`` calls that with a local x_next, as ours;
+* CasADi: ``rk4`` and ``rk4_jacobians`` (its algorithmic derivative) through its C code generation.
+
+Every implementation is checked against the reference (derive/reference.py) before it is timed, in
+one harness per model (bench/cbench.py) built with :data:`bench.cbench.CFLAGS`.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from bench import cbench, sources
+from bench.sources import CTYPE, Impl, c_signature
+from derive.airframes import builtin_airframe
+from derive.codegen import C_TARGETS
+from derive.functions import Array, Function, by_name
+from derive.model import Model
+from derive.physics import build_model
+
+__all__ = ["FUNCTIONS", "benchmark"]
+
+#: What this section times, from the declarations.
+FUNCTIONS: tuple[Function, ...] = tuple(by_name(n) for n in ("rk4", "rk4_jacobians", "rk4_and_jacobians"))
+
+
+def symforce_step_source(model: Model, precision: str, entry: dict) -> Impl:
+    """extern "C" wrappers around SymForce's symbolic step and step-with-Jacobians (``entry``: the
+    model's manifest entry ``step``), inputs viewed in place, outputs as ``Eigen::Map``."""
+    prefix, t, cpp = f"sfstep{'32' * (precision == 'float')}", CTYPE[precision], entry["cpp"]
+
+    def view(a: Array) -> str:
+        return f"*reinterpret_cast<const Eigen::Matrix<{t}, {a.size(model)}, 1> *>({a.name})"
+
+    def out(a: Array, name: str) -> str:
+        rows, cols = (a.sizes(model) + (1,))[:2]
+        shape = f"{rows}, 1" if cols == 1 else f"{cols}, {rows}"  # a matrix is SymForce's transpose
+        return f"Eigen::Map<Eigen::Matrix<{t}, {shape}>>({name})"
+
+    text = [f"// SymForce C++ ({precision}) of {model.name}'s step, behind the uniform wrappers.", "#include <Eigen/Core>"]
+    text += [f'#include "{cpp[name]["header"]}"' for name in cpp]
+    text += ['extern "C" {', ""]
+    fused = by_name("rk4_and_jacobians")
+    symbols = {}
+    for fn in FUNCTIONS:
+        symbol = f"{prefix}_{model.name}_{fn.name}"
+        symbols[fn.name] = symbol
+        target = fn if fn.name in cpp else fused  # rk4_jacobians: the fused one with a local x_next
+        ins = ", ".join([view(a) if a.shape else a.name for a in fn.input_arrays()])
+        body = [] if fn.name in cpp else [f"    {t} x_next[{model.nx}];"]
+        outs = ", ".join(out(a, a.name) for a in target.output_arrays())
+        body.append(f"    {cpp[target.name]['function']}<{t}>({ins}, {outs});")
+        text += [c_signature(fn, symbol, precision), "{", *body, "}", ""]
+    text += ['}  // extern "C"', ""]
+    label = "SymForce C++, symbolic step" + (" <float>" if precision == "float" else "")
+    files = [(f"{prefix}_{model.name}.cpp", "\n".join(text), "c++")]
+    return Impl("symforce", label, precision, symbols, files, dict(entry["ops"]))
+
+
+def benchmark(name: str, manifest: dict, build: Path, repeats: int, batch_ms: float, seed: int) -> dict:
+    """Check, then time every implementation of :data:`FUNCTIONS` for one model (ns per call)."""
+    model, frame = build_model(name), builtin_airframe("os4")
+    impls = []
+    for target in C_TARGETS:
+        ours = {fn.name: f"{name}{target.suffix}_{fn.name}" for fn in FUNCTIONS}
+        label = "ours (generated C)" + (", float" * (target.precision == "float"))
+        impls += [
+            Impl("ours", label, target.precision, ours),
+            symforce_step_source(model, target.precision, manifest["models"][name]["step"]),
+            sources.casadi_source(model, target.precision, FUNCTIONS),
+        ]
+    started = time.perf_counter()
+    library = cbench.build(model, impls, build / name / "step", FUNCTIONS)
+    x, u, p = cbench.sample(model, frame, cbench.TABLE_ROWS, seed)
+    harness = cbench.Harness(library, model, x, u, p, FUNCTIONS)
+    errors, cases = {}, []
+    for impl in impls:
+        for fn in FUNCTIONS:
+            if fn.name in impl.symbols:
+                errors[f"{impl.key}/{impl.precision}/{fn.name}"] = harness.check(impl, fn, cbench.CHECK_ROWS)
+                cases.append(cbench.Case(impl, fn.name))
+    timings = harness.time(cases, repeats, batch_ms, seed)
+    print(f"bench: {name}: the step and its Jacobians in {time.perf_counter() - started:.1f} s", flush=True)
+    return {
+        "timings": {"/".join(k): v for k, v in timings.items()},
+        "errors": errors,
+        "ops": {"symforce": manifest["models"][name]["step"]["ops"]},
+    }
