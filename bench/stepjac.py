@@ -18,10 +18,10 @@ import time
 from pathlib import Path
 
 from bench import cbench, sources
-from bench.sources import CTYPE, Impl, c_signature
+from bench.sources import CTYPE, Impl, c_signature, eigen_map, eigen_view
 from derive.airframes import builtin_airframe
 from derive.codegen import C_TARGETS
-from derive.functions import Array, Function, by_name
+from derive.functions import Function, by_name
 from derive.model import Model
 from derive.physics import build_model
 
@@ -36,14 +36,6 @@ def symforce_step_source(model: Model, precision: str, entry: dict) -> Impl:
     model's manifest entry ``step``), inputs viewed in place, outputs as ``Eigen::Map``."""
     prefix, t, cpp = f"sfstep{'32' * (precision == 'float')}", CTYPE[precision], entry["cpp"]
 
-    def view(a: Array) -> str:
-        return f"*reinterpret_cast<const Eigen::Matrix<{t}, {a.size(model)}, 1> *>({a.name})"
-
-    def out(a: Array, name: str) -> str:
-        rows, cols = (a.sizes(model) + (1,))[:2]
-        shape = f"{rows}, 1" if cols == 1 else f"{cols}, {rows}"  # a matrix is SymForce's transpose
-        return f"Eigen::Map<Eigen::Matrix<{t}, {shape}>>({name})"
-
     text = [f"// SymForce C++ ({precision}) of {model.name}'s step, behind the uniform wrappers.", "#include <Eigen/Core>"]
     text += [f'#include "{cpp[name]["header"]}"' for name in cpp]
     text += ['extern "C" {', ""]
@@ -53,9 +45,9 @@ def symforce_step_source(model: Model, precision: str, entry: dict) -> Impl:
         symbol = f"{prefix}_{model.name}_{fn.name}"
         symbols[fn.name] = symbol
         target = fn if fn.name in cpp else fused  # rk4_jacobians: the fused one with a local x_next
-        ins = ", ".join([view(a) if a.shape else a.name for a in fn.input_arrays()])
+        ins = ", ".join([eigen_view(model, t, a) if a.shape else a.name for a in fn.input_arrays()])
         body = [] if fn.name in cpp else [f"    {t} x_next[{model.nx}];"]
-        outs = ", ".join(out(a, a.name) for a in target.output_arrays())
+        outs = ", ".join(eigen_map(model, t, a) for a in target.output_arrays())
         body.append(f"    {cpp[target.name]['function']}<{t}>({ins}, {outs});")
         text += [c_signature(fn, symbol, precision), "{", *body, "}", ""]
     text += ['}  // extern "C"', ""]

@@ -30,7 +30,7 @@ import sympy as sp
 from derive.functions import by_name
 from derive.model import Model
 
-__all__ = ["Chain", "Spelled", "chain", "nonzeros", "spell"]
+__all__ = ["Chain", "Spelled", "chain", "entry", "nonzeros", "spell"]
 
 #: The step lengths of stages 2, 3 and 4 (stage 1 is at x itself), and each stage's weight in the sum.
 STAGE_STEPS = ("half_dt", "half_dt", "dt")
@@ -51,6 +51,12 @@ def nonzeros(model: Model) -> tuple[tuple[int, int], ...]:
     return tuple((i, c) for i in range(jac.rows) for c in range(jac.cols) if not jac[i, c].is_number)
 
 
+def entry(nx: int, nu: int, row: int, col: int, arrays: tuple[str, str] = ("A_d", "B_d")) -> tuple[str, int]:
+    """(array, flat row-major index) of column ``col`` of a row of [A  B]-shaped matrices (``arrays``
+    names the NX x NX and NX x NU parts)."""
+    return (arrays[0], row * nx + col) if col < nx else (arrays[1], row * nu + col - nx)
+
+
 #: An operand of the statements: a number, or the text of a value the code holds (``J[3]``, a local).
 Operand = float | str
 #: One entry's value at a stage: its own entry of [A  B] (None if zero), the stage's step symbol and
@@ -66,7 +72,8 @@ class Chain:
     a number (``d<s>_<row>_<col>``), in terms of ``J[k]`` (the stage's varying entries of [A  B]),
     the previous stage's values and ``half_dt`` or ``dt``. ``writes`` holds, per stage, for each such
     entry of [A_d  B_d]: (array, flat row-major index, its dk value, the weight, whether the entry
-    holds a partial sum already, whether this write completes it: [I 0] + sixth_dt (sum)). ``rest``
+    holds a partial sum already, whether this write completes it: [I 0] + sixth_dt (sum), whether it
+    is on A_d's diagonal). ``rest``
     holds the entries no stage reaches: (array, index, 0 or 1 on A_d's diagonal).
     :func:`spell` prints the statements in a language.
     """
@@ -76,10 +83,6 @@ class Chain:
     locals: tuple[tuple[tuple[str, Value], ...], ...]
     writes: tuple[tuple[tuple[str, int, Operand, int, bool, bool, bool], ...], ...]
     rest: tuple[tuple[str, int, int], ...]
-
-    def entry(self, row: int, col: int) -> tuple[str, int]:
-        """(array, flat row-major index) of column ``col`` of [A_d  B_d]."""
-        return ("A_d", row * self.nx + col) if col < self.nx else ("B_d", row * self.nu + col - self.nx)
 
 
 @cache
@@ -95,7 +98,6 @@ def chain(model: Model) -> Chain:
     for i, c in sorted(own):
         if c < nx:
             rows_of_a.setdefault(i, []).append(c)
-    layout = Chain(nx, nu, (), (), ())
     previous: dict[tuple[int, int], Operand] = {}
     written: set[tuple[int, int]] = set()
     all_locals, all_writes = [], []
@@ -115,13 +117,13 @@ def chain(model: Model) -> Chain:
         }
         all_locals.append(tuple((names[rc], v) for rc, v in values.items() if isinstance(names[rc], str)))
         all_writes.append(tuple(
-            (*layout.entry(*rc), names[rc], WEIGHTS[s - 1], rc in written, s == 4, rc[0] == rc[1]) for rc in values
+            (*entry(nx, nu, *rc), names[rc], WEIGHTS[s - 1], rc in written, s == 4, rc[0] == rc[1]) for rc in values
         ))  # fmt: skip
         written.update(values)
         previous = names
     # Entries never reached (the pattern of dk_4 holds those of every stage): 1 on A_d's diagonal, else 0.
     rest = tuple(
-        (*layout.entry(i, c), int(i == c)) for i in range(nx) for c in range(nx + nu) if (i, c) not in written
+        (*entry(nx, nu, i, c), int(i == c)) for i in range(nx) for c in range(nx + nu) if (i, c) not in written
     )
     return Chain(nx, nu, tuple(all_locals), tuple(all_writes), rest)
 

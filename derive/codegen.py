@@ -18,7 +18,16 @@ from derive import render
 from derive.airframes import Airframe
 from derive.functions import FUNCTIONS, Array, Function, by_name, for_target
 from derive.model import Model, short_number
-from derive.printing import Printed, PrintedChain, PrintedFile, PrintedStep, load_order, print_c, print_python
+from derive.printing import (
+    Printed,
+    PrintedChain,
+    PrintedFile,
+    PrintedStep,
+    load_order,
+    print_c,
+    print_python,
+    python_entry,
+)  # fmt: skip
 
 __all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_outputs", "c_rk4_statements", "python_outputs"]
 
@@ -55,12 +64,6 @@ _ZERO_FILL_MIN = 8
 _STAGE_POINTS = ("x", "x + dt/2 k1", "x + dt/2 k2", "x + dt k3")
 #: The step from x to the next stage's point after each stage (none after the last).
 _STAGE_NEXT = ("half_dt", "half_dt", "dt", "")
-
-
-def _row_col(model: Model, array: str, index: int) -> str:
-    """An entry of A_d or B_d as Python indexes a list of rows: ``A_d[1][3]``."""
-    columns = model.nx if array == "A_d" else model.nu
-    return f"{array}[{index // columns}][{index % columns}]"
 
 
 def _quantities(model: Model, prefix: str) -> dict[str, list[dict]]:
@@ -341,9 +344,9 @@ def _python_functions(model: Model, printed: PrintedFile, module: str) -> list[d
             out.append(_python_expressions(stage, body.stage, {}, ("x", "u", "p")))
             out.append({
                 **entry, "quaternion": list(model.unit_quaternion), "lit": printed.literals, "stage": stage["name"],
-                "stages": [{"at": at, "next": nxt, "locals": loc, "writes": [(_row_col(model, a, i), e) for a, i, e in w]}
+                "stages": [{"at": at, "next": nxt, "locals": loc, "writes": [(python_entry(model, a, i), e) for a, i, e in w]}
                            for at, nxt, loc, w in zip(_STAGE_POINTS, _STAGE_NEXT, body.locals, body.writes)],
-                "ones": [_row_col(model, a, i) for a, i, v in body.rest if v == printed.literals["one"]],
+                "ones": [python_entry(model, a, i) for a, i, v in body.rest if v == printed.literals["one"]],
             })  # fmt: skip
             continue
         assert isinstance(body, Printed)

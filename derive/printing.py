@@ -20,7 +20,7 @@ from sympy.printing.codeprinter import CodePrinter
 from sympy.printing.precedence import PRECEDENCE, precedence
 from sympy.printing.pycode import PythonCodePrinter
 
-from derive.chain import chain, nonzeros, spell
+from derive.chain import chain, entry, nonzeros, spell
 from derive.functions import Function, by_name
 from derive.model import QUATERNION_MIN_NORM2, Model
 
@@ -34,6 +34,7 @@ __all__ = [
     "local_names",
     "print_c",
     "print_python",
+    "python_entry",
     "rk4_hoisting",
 ]
 
@@ -383,11 +384,11 @@ def _printed(model: Model, k: Kernel, printer: CodePrinter, names: dict) -> Prin
 def _stage_kernel(model: Model) -> Kernel:
     """One stage of the step's Jacobians: f into ``xdot`` and the varying entries of [A  B] into ``J``
     (:func:`derive.chain.nonzeros`), taken from the CSE of ``f_and_jacobians`` with the temporaries
-    nothing else needs dropped (one CSE less per model; the same code as a CSE of the subset)."""
+    nothing else needs dropped (one CSE less per model)."""
     full = kernel(model, by_name("f_and_jacobians"))
     entries = {("xdot", i): ("xdot", i) for i in range(model.nx)}
     for k, (i, c) in enumerate(nonzeros(model)):
-        entries[("A", i * model.nx + c) if c < model.nx else ("B", i * model.nu + c - model.nx)] = ("J", k)
+        entries[entry(model.nx, model.nu, i, c, ("A", "B"))] = ("J", k)
     picked = {entries[a, i]: e for a, i, e in full.outputs if (a, i) in entries}
     outputs = tuple((*name, picked[name]) for name in sorted(picked, key=lambda n: (n[0] != "xdot", n[1])))
     needed = set().union(*[e.free_symbols for _, _, e in outputs])
@@ -401,16 +402,14 @@ def _stage_kernel(model: Model) -> Kernel:
 
 
 def _printed_chain(
-    model: Model, printer: CodePrinter, names: dict, element: Callable[[str, int], str], fused: bool
-) -> tuple[PrintedChain | None, str]:
-    """The step's Jacobians printed (None for ``rk4_jacobians``, which calls the fused function) and
-    the op count text; ``element(array, index)`` writes an entry of A_d or B_d in the language."""
+    model: Model, printer: CodePrinter, names: dict, element: Callable[[str, int], str]
+) -> tuple[PrintedChain, str]:
+    """The step's Jacobians printed, and the op count text; ``element(array, index)`` writes an entry
+    of A_d or B_d in the language."""
     k = _stage_kernel(model)
     spelled = spell(chain(model), lambda v: printer.doprint(sp.Float(v)), element)
     # the stage loops: xt (2 per entry), k_sum and xt (4, twice), x_next (3)
     ops = f"4 x stage ({4 * k.ops}) + {spelled.ops} for the chain rule + {13 * model.nx} for the stages"
-    if not fused:
-        return None, ops
     body = PrintedChain(_printed(model, k, printer, names), len(k.outputs) - model.nx, spelled.locals, spelled.writes, spelled.rest)
     return body, ops
 
@@ -425,9 +424,13 @@ def _print_file(
     bodies: dict[str, Printed | PrintedStep | PrintedChain | None] = {}
     ops: dict[str, str] = {}
     stages = f"{8 * model.nx} for the stages"  # 4 stage updates and the final sum, 2 operations each
+    step_jacobians: tuple[PrintedChain, str] | None = None  # printed once for both functions
     for fn in functions:
         if fn.step_jacobians:
-            bodies[fn.name], ops[fn.name] = _printed_chain(model, printer, names, element, "x_next" in fn.outputs)
+            step_jacobians = step_jacobians or _printed_chain(model, printer, names, element)
+            # rk4_jacobians has no body of its own: it calls the fused function
+            bodies[fn.name] = step_jacobians[0] if "x_next" in fn.outputs else None
+            ops[fn.name] = step_jacobians[1]
         elif not fn.step:
             body = _printed(model, kernel(model, fn), printer, names)
             bodies[fn.name], ops[fn.name] = body, str(body.ops)
@@ -457,12 +460,13 @@ def print_python(model: Model, functions: tuple[Function, ...], module: str = "m
     RK4 step is hoisted, with the terms of u and p in locals ``c0``, ``c1``, ... (its template writes
     the four stages inline, on scalar locals); the numpy step calls ``f`` four times. A_d and B_d
     are lists of rows (``A_d[i][j]``)."""
-    columns = {"A_d": model.nx, "B_d": model.nu}
-
-    def element(array: str, i: int) -> str:
-        return f"{array}[{i // columns[array]}][{i % columns[array]}]"
-
     return _print_file(
         model, functions, lambda names: _PyPrinter(names, module), hoist_step=module == "math",
-        invariant=lambda i: f"c{i}", element=element,
+        invariant=lambda i: f"c{i}", element=lambda array, i: python_entry(model, array, i),
     )
+
+
+def python_entry(model: Model, array: str, index: int) -> str:
+    """Entry ``index`` (flat, row-major) of A_d or B_d as Python indexes a list of rows: ``A_d[1][3]``."""
+    columns = model.nx if array == "A_d" else model.nu
+    return f"{array}[{index // columns}][{index % columns}]"
