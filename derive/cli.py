@@ -155,7 +155,8 @@ def _refuse_committed_folder(out: Path, root: Path) -> None:
 
 
 def _output_folder(text: str) -> Path:
-    """``--out``: an existing folder, or a new one whose parent exists (created here)."""
+    """``--out``: an existing folder, or a new one whose parent exists (the caller creates it once
+    everything is rendered, so a refused run makes no folder)."""
     if not text.strip():
         raise UsageError("--out is empty: give a folder")
     path = Path(text)
@@ -165,7 +166,6 @@ def _output_folder(text: str) -> Path:
         parent = path.absolute().parent
         if not parent.is_dir():
             raise UsageError(f"--out {text}: the parent folder {parent} does not exist; create it first")
-        path.mkdir()
     return path
 
 
@@ -247,10 +247,13 @@ def _generate(args: argparse.Namespace) -> int:
     if args.options is not None and args.out is None:
         raise UsageError("--options makes new models: write them to a folder of their own with --out DIR")
     if args.out is not None:
-        built = _built_models(args)
+        # The folder is checked before the (slow) derivation and made after it: a bad --out is
+        # reported at once, and a run refused on the way leaves nothing behind.
         out = _output_folder(args.out)
         _refuse_committed_folder(out, Path("." if args.root is None else args.root))
-        changed = render.write_outputs(_relocated(outputs_for(built, airframe)), out, remove_stale=False)
+        outputs = _relocated(outputs_for(_built_models(args), airframe))
+        out.mkdir(exist_ok=True)
+        changed = render.write_outputs(outputs, out, remove_stale=False)
         where = f"written in {out}"
     else:
         root = _existing_folder("." if args.root is None else args.root, "--root")

@@ -3,18 +3,20 @@ and the committed generated/ untouched; generate --out / --model write only wher
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 import re
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
+import warnings
 from pathlib import Path
 
 import pytest
 from test_airframes import BAD_AIRFRAME_DIR, BAD_AIRFRAME_FILES
 
-from derive.cli import reduce_heading_deg
+from derive.cli import main, reduce_heading_deg
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
@@ -87,17 +89,38 @@ def snapshot(base: Path) -> dict[str, bytes]:
     return {str(p.relative_to(base)): p.read_bytes() for p in sorted(base.rglob("*")) if p.is_file()}
 
 
+def run_in_process(args: list[str]) -> subprocess.CompletedProcess:
+    """``python -m derive ARGS`` as :func:`run_cli` sees it, but in this process (no interpreter start
+    and imports per run): the exit status ``main`` returns or raises, what it prints, and every
+    warning it issues written to stderr as Python would. A traceback escapes as the exception itself."""
+    out, err = io.StringIO(), io.StringIO()
+    with (
+        contextlib.chdir(ROOT),
+        contextlib.redirect_stdout(out),
+        contextlib.redirect_stderr(err),
+        warnings.catch_warnings(record=True) as caught,
+    ):
+        warnings.simplefilter("always")
+        try:
+            status = main(args, prog="python -m derive")
+        except SystemExit as exit_:
+            status = exit_.code
+    for w in caught:
+        err.write(warnings.formatwarning(w.message, w.category, w.filename, w.lineno))
+    return subprocess.CompletedProcess(["python", "-m", "derive", *args], status, out.getvalue(), err.getvalue())
+
+
 @pytest.fixture(scope="module")
 def bad_runs(tmp_path_factory):
-    """Every bad invocation and every bad airframe file, two at a time (the machine has 2 cores)."""
+    """Every bad invocation and every bad airframe file, run in this process (a subprocess each took
+    over a minute in all; the subprocess path itself is covered by the tests below that use run_cli)."""
     tmp = tmp_path_factory.mktemp("cli")
     (tmp / "a_file").write_text("not a folder\n")
     jobs = {what: [a.format(tmp=tmp, file=tmp / "a_file") for a in args] for what, args, _ in BAD_INVOCATIONS}
     for name in BAD_AIRFRAME_FILES:
         jobs[f"airframe {name}"] = ["generate", "--airframe", str(BAD_AIRFRAME_DIR / name), "--out", str(tmp / name)]
     before = snapshot(GENERATED)
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        results = dict(zip(jobs, pool.map(run_cli, jobs.values())))
+    results = {what: run_in_process(args) for what, args in jobs.items()}
     return results, before, tmp
 
 
@@ -123,9 +146,17 @@ def test_bad_airframe_file_exits_2_with_its_message_and_writes_nothing(bad_runs,
     assert not (tmp / name).exists(), "the --out folder was created although the airframe was refused"
 
 
-def test_a_refused_fmu_command_makes_no_folder(bad_runs):
+def test_a_refused_command_makes_no_folder(bad_runs):
+    """Neither fmu nor generate --out leaves a folder behind when it refuses the run (generate's
+    refusals of {tmp}/x come from the options and the airframe, found while deriving)."""
     _, _, tmp = bad_runs
-    assert not [p.name for p in tmp.iterdir() if p.name.startswith("fmu")]
+    assert sorted(p.name for p in tmp.iterdir()) == ["a_file"]
+
+
+def test_a_bad_invocation_through_the_interpreter_exits_2():
+    """The subprocess path of the in-process runs above: the exit status and message of a real run."""
+    result = run_cli([*CMP, "--rtol", "nan"])
+    _assert_clean_error(result, r"argument --rtol: 'nan' is not a finite number")
 
 
 def test_bad_inputs_leave_generated_unchanged(bad_runs):
@@ -179,15 +210,6 @@ def test_generate_out_writes_one_model_for_a_custom_airframe_and_nothing_else(tm
     header = (out / "c" / "table6_plus.h").read_text()
     assert "Bresciani2008" in header and "{ 1.0, 0.24, 0.0081," in header  # Bresciani's m, l, Ixx
     assert "QUADCOPTER_MODELS := table6_plus\n" in (out / "c" / "quadcopter_models.mk").read_text()
-
-
-def test_generate_out_with_the_defaults_reproduces_the_committed_files(tmp_path):
-    """Every model, the default airframe, into --out: byte for byte what generated/ holds."""
-    result = run_cli(["generate", "--out", str(tmp_path / "all")])
-    assert result.returncode == 0, result.stderr
-    fresh = snapshot(tmp_path / "all")
-    assert {k: v for k, v in fresh.items() if not k.startswith("docs/")} == snapshot(GENERATED)
-    assert fresh["docs/equations.md"] == (ROOT / "docs" / "equations.md").read_bytes()
 
 
 def test_generate_out_creates_a_new_folder_whose_parent_exists(tmp_path):

@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 
 from derive import render
-from derive.manifest import all_outputs
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -27,22 +26,63 @@ def snapshot(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
+def _comment_everywhere(package: Path) -> int:
+    """Add comment lines to every module of a copied ``derive/``: at its end and inside its first
+    function body. Returns the number of files edited."""
+    edited = 0
+    for module in sorted(package.rglob("*.py")):
+        lines = module.read_text(encoding="utf-8").splitlines(keepends=True)
+        for i, line in enumerate(lines):
+            if line.startswith("def ") and line.rstrip().endswith(":"):
+                lines.insert(i + 1, "    # a comment-only edit, inside a function\n")
+                break
+        lines.append("# a comment-only edit at the end of the module\n")
+        module.write_text("".join(lines), encoding="utf-8")
+        edited += 1
+    return edited
+
+
+#: The script of the commented copy's run: it prints which derive it imported, then generates.
+_COPY_SCRIPT = (
+    "import derive, sys; print(derive.__file__); "
+    "from derive.__main__ import main; sys.exit(main(['generate', '--root', sys.argv[1]]))"
+)
+
+
 @pytest.fixture(scope="module")
-def two_derivations(tmp_path_factory):
-    """`derive generate` run twice into empty folders with different PYTHONHASHSEED values, at the
-    same time (one core each: a derivation takes half a minute)."""
-    a, b = tmp_path_factory.mktemp("seed1"), tmp_path_factory.mktemp("seed2")
-    runs = [
-        subprocess.Popen(
-            [sys.executable, "-m", "derive", "generate", "--root", str(root)], cwd=ROOT,
-            env={**os.environ, "PYTHONHASHSEED": seed}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )
-        for root, seed in ((a, "1"), (b, "4242"))
-    ]  # fmt: skip
-    for run in runs:
-        _, stderr = run.communicate()
-        assert run.returncode == 0, stderr
-    return a, b
+def derivations(tmp_path_factory):
+    """Three fresh derivations at once (half a minute each, on the machine's two cores):
+
+    * ``seed1``: ``derive generate --root`` with PYTHONHASHSEED=1;
+    * ``seed4242``: ``derive generate --out`` (the relocated layout: c/, python/, docs/) with 4242;
+    * ``commented``: ``derive generate --root`` by a copy of derive/ with comment lines added to
+      every module (seed 0).
+    """
+    a, b, c = (tmp_path_factory.mktemp(n) for n in ("seed1", "seed4242", "commented"))
+    copy = tmp_path_factory.mktemp("checkout")
+    shutil.copytree(ROOT / "derive", copy / "derive", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "templates", copy / "templates")
+    assert _comment_everywhere(copy / "derive") >= 15
+    jobs = {
+        "seed1": ([sys.executable, "-m", "derive", "generate", "--root", str(a)], ROOT, {"PYTHONHASHSEED": "1"}),
+        "seed4242": ([sys.executable, "-m", "derive", "generate", "--out", str(b / "out")], ROOT, {"PYTHONHASHSEED": "4242"}),
+        "commented": ([sys.executable, "-c", _COPY_SCRIPT, str(c)], copy, {"PYTHONHASHSEED": "0", "PYTHONPATH": str(copy)}),
+    }  # fmt: skip
+    runs = {
+        name: subprocess.Popen(cmd, cwd=cwd, env={**os.environ, **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, (cmd, cwd, env) in jobs.items()
+    }  # fmt: skip
+    stdout = {}
+    for name, run in runs.items():
+        stdout[name], stderr = run.communicate()
+        assert run.returncode == 0, f"{name}: {stderr}"
+    assert stdout["commented"].splitlines()[0] == str(copy / "derive" / "__init__.py")  # the edited copy ran
+    return {"seed1": a, "seed4242": b / "out", "commented": c}
+
+
+def _relocated(tree: dict[str, bytes]) -> dict[str, bytes]:
+    """A --root tree (generated/c/..., docs/...) in generate --out's layout (c/..., docs/...)."""
+    return {path.removeprefix("generated/"): data for path, data in tree.items()}
 
 
 def _copy(derivation: Path, root: Path) -> Path:
@@ -61,20 +101,28 @@ def _reported(stderr: str) -> set[str]:
     )
 
 
-def test_derive_is_byte_identical_across_hash_seeds(two_derivations):
-    a, b = two_derivations
-    first, second = snapshot(a), snapshot(b)
+def test_derive_is_byte_identical_across_hash_seeds(derivations):
+    """Seed 1 (generate --root) against seed 4242 (generate --out, compared in its layout)."""
+    first, second = _relocated(snapshot(derivations["seed1"])), snapshot(derivations["seed4242"])
     assert first and first.keys() == second.keys()
     for path in first:
-        assert first[path] == second[path], f"{path} differs between hash seeds"
+        assert first[path] == second[path], f"{path} differs between hash seeds 1 and 4242 (or --root and --out)"
 
 
-def test_committed_files_match_a_fresh_derivation(two_derivations, request):
+def test_generate_out_with_the_defaults_reproduces_the_committed_files(derivations):
+    """Every model, the default airframe, into --out: byte for byte what generated/ and docs/ hold."""
+    fresh = snapshot(derivations["seed4242"])
+    committed = {**snapshot(ROOT / "generated"), "docs/equations.md": (ROOT / "docs" / "equations.md").read_bytes()}
+    assert fresh.keys() == committed.keys(), sorted(fresh.keys() ^ committed.keys())
+    assert [p for p in fresh if fresh[p] != committed[p]] == []
+
+
+def test_committed_files_match_a_fresh_derivation(derivations, request):
     """The golden-file check: regenerate into a temporary folder, compare with the repository.
 
     The update switch: ``pytest --update-golden`` (or ``make derive``) writes the fresh files.
     """
-    fresh = snapshot(two_derivations[0])
+    fresh = snapshot(derivations["seed1"])
     if request.config.getoption("--update-golden"):
         render.write_outputs([render.Output(p, d.decode("utf-8")) for p, d in fresh.items()], ROOT)
     stale = []
@@ -84,7 +132,7 @@ def test_committed_files_match_a_fresh_derivation(two_derivations, request):
             stale.append(path)
     assert not stale, (
         f"stale or missing committed files {stale}; run `make derive` or pytest --update-golden\n"
-        + first_difference(stale[0], ROOT, two_derivations[0])
+        + first_difference(stale[0], ROOT, derivations["seed1"])
         if stale
         else ""
     )
@@ -109,68 +157,31 @@ def test_a_stale_golden_file_is_shown_as_a_unified_diff(tmp_path):
     assert "-y = 2;" in text and "+y = 3;" in text
 
 
-def _comment_everywhere(package: Path) -> int:
-    """Add comment lines to every module of a copied ``derive/``: at its end and inside its first
-    function body. Returns the number of files edited."""
-    edited = 0
-    for module in sorted(package.rglob("*.py")):
-        lines = module.read_text(encoding="utf-8").splitlines(keepends=True)
-        for i, line in enumerate(lines):
-            if line.startswith("def ") and line.rstrip().endswith(":"):
-                lines.insert(i + 1, "    # a comment-only edit, inside a function\n")
-                break
-        lines.append("# a comment-only edit at the end of the module\n")
-        module.write_text("".join(lines), encoding="utf-8")
-        edited += 1
-    return edited
-
-
-def test_a_comment_only_edit_of_derive_leaves_generated_unchanged(tmp_path):
+def test_a_comment_only_edit_of_derive_leaves_generated_unchanged(derivations):
     """Preamble hashes cover a file's template, context and printer versions, not derive's source."""
-    copy = tmp_path / "checkout"
-    shutil.copytree(ROOT / "derive", copy / "derive", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copytree(ROOT / "templates", copy / "templates")
-    assert _comment_everywhere(copy / "derive") >= 15
-    out = tmp_path / "out"
-    out.mkdir()
-    env = {**os.environ, "PYTHONPATH": str(copy), "PYTHONHASHSEED": "0"}
-    script = (
-        "import derive, sys; print(derive.__file__); "
-        "from derive.__main__ import main; sys.exit(main(['generate', '--root', sys.argv[1]]))"
-    )
-    result = subprocess.run(
-        [sys.executable, "-c", script, str(out)],
-        cwd=copy, env=env, capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.splitlines()[0] == str(copy / "derive" / "__init__.py")  # the edited copy ran
+    out = derivations["commented"]
     fresh = snapshot(out)
     assert fresh.keys() >= {f"generated/{p}" for p in snapshot(ROOT / "generated")} | {"docs/equations.md"}
     changed = [p for p, data in fresh.items() if (ROOT / p).read_bytes() != data]
     assert not changed, f"a comment-only edit changed {changed}\n" + first_difference(changed[0], ROOT, out)
 
 
-def test_make_check_generated_fails_after_a_hand_edit(two_derivations, tmp_path):
-    """The Makefile target itself, pointed at a copy of a fresh derivation with one file edited by
-    hand: it fails and names that file and no other (so the others pass: one derivation, both sides)."""
-    root = _copy(two_derivations[0], tmp_path / "copy")
+def test_check_generated_names_exactly_a_hand_edit_and_a_stray_file(derivations, tmp_path):
+    """The Makefile target itself (make check-generated, which runs `derive check`), pointed at a copy
+    of a fresh derivation with two files edited by hand and a stray file in generated/: it fails,
+    shows an edit, and names those three files and no other (so the others pass: one derivation,
+    both sides)."""
+    root = _copy(derivations["seed1"], tmp_path / "copy")
     target = root / "generated" / "c" / "table6_plus.c"
     target.write_text(target.read_text().replace("xdot[0] =", "xdot[0] = 0*", 1))
+    doc = root / "docs" / "equations.md"
+    doc.write_text(doc.read_text().replace("Conventions", "Conventionz", 1))
+    (root / "generated" / "handmade.c").write_text("int x;\n")
     make = ["make", "-s", "-C", str(ROOT), "check-generated", f"ROOT={root}"]
     result = subprocess.run(make, capture_output=True, text=True, check=False)
-    assert result.returncode != 0 and _reported(result.stderr) == {"generated/c/table6_plus.c"}, result.stderr
-
-
-def test_check_reports_exactly_a_hand_edit_and_a_stray_file(two_derivations, tmp_path):
-    """`derive check` on a copy with a hand edit and a stray file in generated/ fails, shows the edit,
-    and names those two files and no other."""
-    root = _copy(two_derivations[0], tmp_path / "copy")
-    target = root / "docs" / "equations.md"
-    target.write_text(target.read_text().replace("Conventions", "Conventionz", 1))
-    (root / "generated" / "handmade.c").write_text("int x;\n")
-    result = run_derive("check", "--root", str(root))
-    assert result.returncode == 1 and "Conventionz" in result.stderr
-    assert _reported(result.stderr) == {"docs/equations.md", "generated/handmade.c"}, result.stderr
+    assert result.returncode != 0 and "Conventionz" in result.stderr, result.stderr
+    expected = {"generated/c/table6_plus.c", "docs/equations.md", "generated/handmade.c"}
+    assert _reported(result.stderr) == expected, result.stderr
 
 
 def test_failed_write_leaves_files_as_they_were(tmp_path):
@@ -200,8 +211,12 @@ def test_bad_airframe_fails_cleanly_and_writes_nothing(tmp_path):
     assert list(out.rglob("*")) == []
 
 
-def test_every_output_starts_with_the_preamble():
-    for out in all_outputs():
-        head = out.text[:400]
-        assert "DO NOT EDIT" in head and "template:" in head and "inputs: sha256" in head, out.path
-        assert str(ROOT) not in out.text, f"{out.path} contains an absolute path"
+def test_every_output_starts_with_the_preamble(derivations):
+    """Every file a fresh derivation wrote."""
+    root = derivations["seed1"]
+    written = snapshot(root)
+    assert len(written) > 12 * 5
+    for path, data in written.items():
+        text = data.decode("utf-8")
+        assert "DO NOT EDIT" in text[:400] and "template:" in text[:400] and "inputs: sha256" in text[:400], path
+        assert str(ROOT) not in text and str(root) not in text, f"{path} contains an absolute path"
