@@ -54,13 +54,13 @@ FIRMWARE_MAKE  := $(MAKE) --no-print-directory -C examples/firmware BUILD=$(absp
 .PHONY: firmware firmware-run firmware-size
 
 firmware:
-	@$(FIRMWARE_MAKE) elf
+	+@$(FIRMWARE_MAKE) elf
 
 firmware-run:
-	@$(FIRMWARE_MAKE) run
+	+@$(FIRMWARE_MAKE) run
 
 firmware-size:
-	@$(FIRMWARE_MAKE) size
+	+@$(FIRMWARE_MAKE) size
 
 # Benchmarks (docs/benchmarks.md), separate from `make test`. SymForce, the optional group "bench" of
 # pyproject.toml, goes into its own .venv-bench so that .venv, which make derive and make test use,

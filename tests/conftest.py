@@ -99,8 +99,9 @@ def c_sources(precision: str, directory: Path = GENERATED_C, names=ALL_MODELS) -
 class CLibrary:
     """Generated C of one precision, compiled into a shared library and loaded with ctypes."""
 
-    def __init__(self, path: Path, precision: str, functions=None):
+    def __init__(self, path: Path, precision: str, functions=None, sources=(), flags=()):
         self.lib = ctypes.CDLL(str(path))
+        self.sources, self.flags = list(sources), list(flags)  # what it was compiled from, and how
         self.suffix, self.dtype, self.ctype, _ = PRECISIONS[precision]
         self.functions = functions
 
@@ -140,11 +141,12 @@ def compile_objects(cc: str, flags: list[str], sources: list[Path], folder: Path
 
 def build_c_library(sources: list[Path], out: Path, precision: str, include: Path = GENERATED_C, functions=None):
     cc = require_tool("gcc", "gcc")
-    objects = compile_objects(cc, [*STRICT, "-O2", "-fPIC", f"-I{include}"], sources, out.parent)
+    flags = [*STRICT, "-O2", "-fPIC", f"-I{include}"]
+    objects = compile_objects(cc, flags, sources, out.parent)
     cmd = [cc, "-shared", *map(str, objects), "-o", str(out), "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)
     assert result.returncode == 0 and result.stderr == "", result.stderr
-    return CLibrary(out, precision, functions)
+    return CLibrary(out, precision, functions, sources, flags)
 
 
 @pytest.fixture(scope="session")

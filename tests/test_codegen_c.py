@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import GENERATED_C as GENERATED
-from conftest import OS4, PRECISIONS, STRICT, require_tool
+from conftest import OS4, PRECISIONS, STRICT, compile_objects, require_tool
 from conftest import c_sources as sources
 
 from derive.airframes import builtin_airframe
@@ -25,14 +25,16 @@ CORTEX_M4F = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=ha
 
 @pytest.mark.parametrize("compiler, package", [("gcc", "gcc"), ("clang", "clang")])
 @pytest.mark.parametrize("precision", PRECISIONS)
-def test_every_file_compiles_warning_free(tmp_path, compiler, package, precision):
+def test_every_file_compiles_warning_free(request, tmp_path, compiler, package, precision):
+    """STRICT at -O2, no diagnostic at all. With gcc that is the build of the shared libraries every
+    numeric test calls (conftest.build_c_library: STRICT -O2 -fPIC, each file compiled and checked
+    for an empty stderr), so it is not compiled a second time here."""
     cc = require_tool(compiler, package)
-    for src in sources(precision):
-        result = subprocess.run(
-            [cc, *STRICT, "-O2", "-c", str(src), "-o", str(tmp_path / (src.stem + ".o"))],
-            capture_output=True, text=True, check=False,
-        )  # fmt: skip
-        assert result.returncode == 0 and result.stderr == "", f"{src.name}:\n{result.stderr}"
+    if compiler == "gcc":
+        library = request.getfixturevalue("libraries")[precision]
+        assert library.sources == sources(precision) and library.flags[: len(STRICT) + 1] == [*STRICT, "-O2"]
+        return
+    compile_objects(cc, [*STRICT, "-O2"], sources(precision), tmp_path)
 
 
 #: Custom models (``generate --options``) whose h reads no u: without wind, the mocap and rpm outputs
@@ -51,10 +53,7 @@ def test_custom_models_compile_warning_free(tmp_path, base, options):
     model = catalog.custom(base, options)
     for output in codegen.c_outputs(model, builtin_airframe()):
         (tmp_path / Path(output.path).name).write_text(output.text, encoding="utf-8")
-    for src in sorted(tmp_path.glob("*.c")):
-        result = subprocess.run([cc, *STRICT, "-O2", "-c", str(src), "-o", str(src.with_suffix(".o"))],
-                                capture_output=True, text=True, check=False)  # fmt: skip
-        assert result.returncode == 0 and result.stderr == "", f"{src.name}:\n{result.stderr}"
+    compile_objects(cc, [*STRICT, "-O2"], sorted(tmp_path.glob("*.c")), tmp_path)
 
 
 def _undefined_symbols(nm: str, obj: Path) -> set[str]:
@@ -66,12 +65,7 @@ def _undefined_symbols(nm: str, obj: Path) -> set[str]:
 def test_float_build_cross_compiles_for_cortex_m4f_without_double_or_heap(tmp_path):
     cc = require_tool("arm-none-eabi-gcc", "gcc-arm-none-eabi")
     nm = require_tool("arm-none-eabi-nm", "binutils-arm-none-eabi")
-    for src in sources("float"):
-        obj = tmp_path / (src.stem + ".o")
-        result = subprocess.run(
-            [cc, *CORTEX_M4F, *STRICT, "-Os", "-c", str(src), "-o", str(obj)], capture_output=True, text=True, check=False
-        )
-        assert result.returncode == 0 and result.stderr == "", f"{src.name}:\n{result.stderr}"
+    for src, obj in zip(sources("float"), compile_objects(cc, [*CORTEX_M4F, *STRICT, "-Os"], sources("float"), tmp_path)):
         undefined = _undefined_symbols(nm, obj)
         forbidden = {s for s in undefined if s.startswith("__aeabi_d") or s in {"malloc", "free", "calloc", "realloc"}}
         assert not forbidden, f"{src.name} needs {sorted(forbidden)}"

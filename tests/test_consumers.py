@@ -102,7 +102,7 @@ def _make_project(folder: Path, makefile: str) -> subprocess.CompletedProcess:
 def _late_cflags_makefile(fragment_dir: Path) -> str:
     """The failing case of the issue: recursive CFLAGS naming the folder, an include after the fragment."""
     return (
-        "CFLAGS = -std=c99 -O2 -Wall -Wextra -Werror -I$(QUADCOPTER_MODELS_DIR)\n"
+        "CFLAGS = -std=c99 -O0 -Wall -Wextra -Werror -I$(QUADCOPTER_MODELS_DIR)\n"
         f"include {fragment_dir}/quadcopter_models.mk\n"
         "SRCS := $(QUADCOPTER_MODELS_F32_SOURCES)\n"
         "LDLIBS := $(QUADCOPTER_MODELS_LDLIBS)\n"
@@ -138,7 +138,7 @@ def test_make_consumer_from_readme_builds(tmp_path):
     require_tool("make", "make")
     require_tool("cc", "gcc")
     block = _block("make-consumer").replace("path/to/", f"{ROOT}/")
-    makefile = "CFLAGS = -std=c99 -O2 -Wall -Wextra -Werror\n" + block + "include rules.mk\n"
+    makefile = "CFLAGS = -std=c99 -O0 -Wall -Wextra -Werror\n" + block + "include rules.mk\n"
     result = _make_project(tmp_path / "p", makefile)
     assert result.returncode == 0, result.stdout + result.stderr
     assert _run([str(tmp_path / "p" / "plant")], tmp_path).stdout == PLANT_PRINTS

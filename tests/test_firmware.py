@@ -86,7 +86,8 @@ def _make(*args: str, cwd: Path = ROOT, check: bool = True) -> subprocess.Comple
     """Run make without the variables of a make that may be running this test suite."""
     env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
     result = subprocess.run(
-        ["make", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120, check=False
+        ["make", f"-j{os.cpu_count()}", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120,
+        check=False,
     )
     if check:
         assert result.returncode == 0, f"make {' '.join(args)}:\n{result.stdout}\n{result.stderr}"
