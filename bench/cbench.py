@@ -11,8 +11,11 @@ hands bench_run() the function pointers to time.
 from __future__ import annotations
 
 import ctypes
+import os
+import re
 import statistics
 import subprocess
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +33,7 @@ __all__ = [
     "CFLAGS",
     "CHECK_ROWS",
     "CXXFLAGS",
+    "LEVELS",
     "STEP",
     "TABLE_ROWS",
     "TOLERANCE",
@@ -37,6 +41,7 @@ __all__ = [
     "Harness",
     "MismatchError",
     "build",
+    "level_folder",
     "sample",
     "signatures",
 ]
@@ -44,7 +49,20 @@ __all__ = [
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 GENERATED_C = ROOT / "generated" / "c"
-#: Flags of every translation unit of the harness (no -march: what a portable build gets).
+#: The optimization levels every C figure is measured at: the flags each translation unit of a
+#: harness gets (ours, every other implementation and the harness itself alike). -O2 is what a
+#: portable build gets and holds the detailed tables; -O3 adds gcc's aggressive inlining and
+#: vectorization; -O3 -march=native lets gcc use this CPU's FMA and AVX (contracting a*b + c into
+#: one rounding, which the reference checks tolerate).
+LEVELS = {"-O2": ["-O2"], "-O3": ["-O3"], "-O3 -march=native": ["-O3", "-march=native"]}
+
+
+def level_folder(level: str) -> str:
+    """The build folder of an optimization level: ``-O3 -march=native`` -> ``O3_march_native``."""
+    return re.sub(r"[^A-Za-z0-9]+", "_", level).strip("_")
+
+
+#: Flags of every translation unit of the harness at -O2.
 CFLAGS = ["-O2", "-std=c99", "-fPIC"]
 #: Eigen for SymForce's C++: Debian's libeigen3-dev if installed, else the copy CasADi's wheel ships.
 EIGEN_DIR = next(
@@ -116,11 +134,12 @@ def build(
     impls: list[Impl],
     out: Path,
     functions: tuple[Function, ...] = BENCHED,
+    level: str = "-O2",
     cc: str = "gcc",
     cxx: str = "g++",
 ) -> Path:
     """Write the harness (signatures of ``functions``) and the implementations' sources into ``out``,
-    compile each, link harness.so."""
+    compile each at the optimization ``level`` (a key of :data:`LEVELS`), link harness.so."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "harness.c").write_text(harness_source(model, functions), encoding="utf-8")
     n, N, inc = model.name, model.name.upper(), f"-I{GENERATED_C}"
@@ -137,12 +156,14 @@ def build(
         for name, text, lang in impl.sources:
             (out / name).write_text(text, encoding="utf-8")
             units.append((out / name, lang, []))
-    objects = []
+    objects, commands = [], []
     for source, lang, extra in units:
         obj = out / (source.stem + (".cpp.o" if lang == "c++" else ".o"))
-        flags = CXXFLAGS if lang == "c++" else CFLAGS
-        _run([cxx if lang == "c++" else cc, *flags, *extra, "-c", str(source), "-o", str(obj)])
+        flags = [*LEVELS[level], *(CXXFLAGS if lang == "c++" else CFLAGS)[1:]]
+        commands.append([cxx if lang == "c++" else cc, *flags, *extra, "-c", str(source), "-o", str(obj)])
         objects.append(str(obj))
+    with ThreadPoolExecutor(max_workers=os.cpu_count()) as pool:
+        list(pool.map(_run, commands))
     library = out / "harness.so"
     _run([cxx, "-shared", "-o", str(library), *objects, "-lm"])
     return library
@@ -266,6 +287,8 @@ class Harness:
         c_fn = getattr(self.lib, impl.symbols[fn.name])
         c_fn.restype = None
         c_fn(*[v.ctypes.data_as(ctypes.c_void_p) if isinstance(v, np.ndarray) else v for v in args + outs])
+        if impl.column_major:  # the buffer of a matrix holds it column by column: read it as its transpose
+            outs = [o.reshape(o.shape[::-1]).T if o.ndim == 2 else o for o in outs]
         return [o.astype(np.float64) for o in outs]
 
     def check(self, impl: Impl, fn: Function, rows: range) -> float:

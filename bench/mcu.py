@@ -1,6 +1,7 @@
 """Cortex-M4F code size in float: our generated *_f32.c beside CasADi's casadi_real=float output.
 
-Two measures per implementation, both with ``arm-none-eabi-gcc -Os`` and :data:`MCU_FLAGS`:
+Two measures per implementation, both with ``arm-none-eabi-gcc`` and :data:`MCU_FLAGS`, at each
+optimization level of :data:`LEVELS` (-Os and -O2):
 
 * own code per function: ``arm-none-eabi-nm -S`` of the object built with -ffunction-sections
   (CasADi: the exported evaluation function plus the static helpers it is made of; its metadata
@@ -30,11 +31,14 @@ from bench.sources import BENCHED, casadi_code, casadi_functions
 from derive.functions import Function, by_name
 from derive.model import Model
 
-__all__ = ["MCU_FLAGS", "TARGET", "own_sizes", "sizes"]
+__all__ = ["LEVELS", "MCU_FLAGS", "TARGET", "own_sizes", "sizes"]
 
 ROOT = Path(__file__).resolve().parent.parent
 MCU_FLAGS = ["-Os", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 _SECTIONS = ["-ffunction-sections", "-fdata-sections"]
+#: The optimization levels the sizes are measured at (the first is :data:`MCU_FLAGS`' own): -Os, what
+#: flash-bound firmware builds with, and -O2, the firmware example's default (examples/firmware).
+LEVELS = ("-Os", "-O2")
 #: The functions of the 2 KiB target (f + jacobians + rk4), the ones an EKF on a microcontroller calls.
 TARGET = ("f", "jacobians", "rk4")
 CC = "arm-none-eabi-gcc"
@@ -79,14 +83,19 @@ def soft_double(name: str) -> bool:
     return name.startswith("__aeabi_d") or name in _SOFT_DOUBLE_CONVERSIONS
 
 
-def _link(entry: str, sources: list[Path], out: Path, includes: list[str]) -> dict:
+def _flags(level: str) -> list[str]:
+    """:data:`MCU_FLAGS` at the optimization ``level``."""
+    return [level, *MCU_FLAGS[1:]]
+
+
+def _link(entry: str, sources: list[Path], out: Path, includes: list[str], level: str) -> dict:
     entry_c = out.with_suffix(".entry.c")
     entry_c.write_text(entry, encoding="utf-8")
     elf = out.with_suffix(".elf")
     _run(
         [
             CC,
-            *MCU_FLAGS,
+            *_flags(level),
             *_SECTIONS,
             "-std=c99",
             *includes,
@@ -128,28 +137,28 @@ def _measures(per: dict[str, int], undefined: set[str], linked: dict) -> dict:
     }
 
 
-def _ours(model: Model, out: Path) -> dict:
+def _ours(model: Model, out: Path, level: str) -> dict:
     source = ROOT / "generated" / "c" / f"{model.name}_f32.c"
     inc = [f"-I{ROOT / 'generated' / 'c'}"]
     obj = out / f"ours_{model.name}_f32.o"
-    _run([CC, *MCU_FLAGS, *_SECTIONS, "-std=c99", *inc, "-c", str(source), "-o", str(obj)])
+    _run([CC, *_flags(level), *_SECTIONS, "-std=c99", *inc, "-c", str(source), "-o", str(obj)])
     table = {name: size for name, kind, size in _symbols(obj) if kind in "tT"}
     per = {fn.name: table[f"{model.name}_f32_{fn.name}"] for fn in BENCHED}
     target = [by_name(k) for k in TARGET]
     calls = " ".join(f"{model.name}_f32_{fn.name}({', '.join(fn.inputs + fn.outputs)});" for fn in target)
     entry = f'#include "{model.name}.h"\n{_arrays(model, target)}\nvoid bench_entry(void);\nvoid bench_entry(void) {{ {calls} }}\n'
-    linked = _link(entry, [source], out / f"ours_{model.name}", inc)
+    linked = _link(entry, [source], out / f"ours_{model.name}", inc, level)
     return _measures(per, _undefined(obj), linked)
 
 
-def _casadi(model: Model, out: Path) -> dict:
+def _casadi(model: Model, out: Path, level: str) -> dict:
     per, undefined = {}, set()
     for fn in BENCHED:
         code, names = casadi_code(model, "float", (fn.name,))
         source = out / f"ca32_{model.name}_{fn.name}.c"
         source.write_text(code, encoding="utf-8")
         obj = source.with_suffix(".o")
-        _run([CC, *MCU_FLAGS, *_SECTIONS, "-c", str(source), "-o", str(obj)])
+        _run([CC, *_flags(level), *_SECTIONS, "-c", str(source), "-o", str(obj)])
         per[fn.name] = sum(
             size for name, t, size in _symbols(obj) if t == "t" or (t == "T" and name == names[fn.name])
         )
@@ -178,7 +187,7 @@ def _casadi(model: Model, out: Path) -> dict:
         ]
         lines.append(f"    {names[fn.name]}(in{i}, out{i}, iw, w, 0);")
     lines += ["}", ""]
-    linked = _link("\n".join(lines), [source], out / f"ca32_{model.name}", [])
+    linked = _link("\n".join(lines), [source], out / f"ca32_{model.name}", [], level)
     return _measures(per, undefined, linked)
 
 
@@ -230,7 +239,8 @@ def own_sizes(model: Model, functions: tuple[Function, ...], level: str, out: Pa
     return result
 
 
-def sizes(model: Model, out: Path) -> dict:
-    """{"ours": ..., "casadi": ...}: per-function bytes, the three together, linked .text, externals."""
+def sizes(model: Model, out: Path, level: str = LEVELS[0]) -> dict:
+    """{"ours": ..., "casadi": ...} at the optimization ``level``: per-function bytes, the three
+    together, linked .text, externals."""
     out.mkdir(parents=True, exist_ok=True)
-    return {"ours": _ours(model, out), "casadi": _casadi(model, out), "casadi_version": ca.__version__}
+    return {"ours": _ours(model, out, level), "casadi": _casadi(model, out, level), "casadi_version": ca.__version__}

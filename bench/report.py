@@ -15,9 +15,14 @@ from derive.render import environment
 __all__ = ["markdown"]
 
 TEMPLATE = "bench/benchmarks.md.j2"
-ORDER = ("ours", "sympy", "casadi", "symforce", "floor", "empty")
-OTHERS = ("sympy", "casadi", "symforce")  # what "best other" is taken over (not the floor)
-SHORT = {"sympy": "SymPy", "casadi": "CasADi", "symforce": "SymForce"}
+ORDER = ("ours", "sympy", "casadi", "casadi_cse", "symforce", "symforce_cm", "floor", "empty")
+OTHERS = ("sympy", "casadi", "casadi_cse", "symforce", "symforce_cm")  # "best other" (not the floor)
+SHORT = {
+    "sympy": "SymPy", "casadi": "CasADi", "casadi_cse": "CasADi cse", "symforce": "SymForce",
+    "symforce_cm": "SymForce column-major",
+}  # fmt: skip
+#: SymForce at its best: the faster of its row-major (transposed) and column-major (Eigen's own) outputs.
+SYMFORCE = ("symforce", "symforce_cm")
 PRECISIONS = ("double", "float")
 #: Relative distance to a target's limit that one run cannot resolve on a shared 2-core machine.
 NOISE = 0.05
@@ -36,8 +41,8 @@ def _timing(c: dict, key: str, precision: str, function: str) -> float | None:
     return entry["median"] if entry else None
 
 
-def _best_other(c: dict, precision: str, function: str) -> tuple[float, str] | None:
-    values = [(_timing(c, k, precision, function), k) for k in OTHERS]
+def _best_other(c: dict, precision: str, function: str, keys: tuple[str, ...] = OTHERS) -> tuple[float, str] | None:
+    values = [(_timing(c, k, precision, function), k) for k in keys]
     values = [(v, k) for v, k in values if v is not None]
     return min(values) if values else None
 
@@ -62,9 +67,12 @@ def _c_table(c: dict, precision: str, functions: list[str]) -> dict:
 
 
 def _spread(results: dict) -> float:
-    """Largest interquartile range relative to its median over every C timing."""
+    """Largest interquartile range relative to its median over every C timing, at every level."""
     return max(
-        (t["q3"] - t["q1"]) / t["median"] for c in results["c"].values() for t in c["timings"].values()
+        (t["q3"] - t["q1"]) / t["median"]
+        for level in results["levels"].values()
+        for c in level.values()
+        for t in c["timings"].values()
     )
 
 
@@ -75,24 +83,25 @@ def _target(kind: str, where: str, measured: float, limit: float, shown: str, **
     return {"kind": kind, "where": where, "shown": shown, "met": met, "margin": margin, "noisy": abs(ratio - 1) < NOISE, "why": why}  # fmt: skip
 
 
-def _c_targets(name: str, c: dict, precision: str) -> list[dict]:
-    """The four C targets of one model and precision (the floor one only where there is a floor)."""
-    m = lambda fn, key="ours": _timing(c, key, precision, fn)
-    where, ops, out, decided = f"{name}, {precision}", c["ops"], [], c["targets"][precision]
+def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> list[dict]:
+    """The C targets of one model, precision and optimization level (``c``: the model's -O2 results,
+    for the op counts; ``timed``: its timings at ``level``); the floor one only where there is a floor."""
+    m = lambda fn, key="ours": _timing(timed, key, precision, fn)
+    where, ops, out, decided = f"{name}, {precision}, {level}", c["ops"], [], c["targets"][precision]
     floor_f, floor_j, floor_rk4 = (m(fn, "floor") for fn in ("f", "jacobians", "rk4"))
-    if floor_f is not None:
-        r, (best, key) = m("f") / floor_f, _best_other(c, precision, "f")
+    if floor_f is not None and level == "-O2":
+        r, (best, key) = m("f") / floor_f, _best_other(timed, precision, "f")
         f_ops = ops["ours"][precision]["f"]
         out.append(_target(
             "floor", where, r, 1.05, f"{_ns(m('f'))} / {_ns(floor_f)} ns = {r:.3f}", calls=c["floor_calls"],
             rest=_ns(m("f") - floor_f), other_ops=int(f_ops) - c["floor_calls"] if f_ops.isdigit() else "other",
             best=SHORT[key], best_ratio=f"{best / floor_f:.2f}", best_close=best / floor_f <= 1.05,
         ))  # fmt: skip
-    sf = m("jacobians", "symforce")
+    sf, sf_key = _best_other(timed, precision, "jacobians", SYMFORCE)
     r = m("jacobians") / sf
     out.append(_target(
         "jacobians", where, r, 0.9, f"{_ns(m('jacobians'))} / {_ns(sf)} ns = {r:.2f}",
-        ours_ops=ops["ours"][precision]["jacobians"], sf_ops=ops["symforce"]["jacobians"],
+        ours_ops=ops["ours"][precision]["jacobians"], sf_ops=ops[sf_key]["jacobians"], sf_layout=SHORT[sf_key],
         sympy=_ns(m("jacobians", "sympy")), floor=_ns(floor_j) if floor_j else "", zero_fill=decided["zero_fill_loop"],
         ours_beyond=_ns(m("jacobians") - (floor_j or 0)), sf_beyond=_ns(sf - (floor_j or 0)),
     ))  # fmt: skip
@@ -103,23 +112,32 @@ def _c_targets(name: str, c: dict, precision: str) -> list[dict]:
         f=_ns(f), floor=_ns(floor_f) if floor_f else "",
         shared=f"{(f + jac - (floor_f or 0)) / (f + jac):.2f}", free_f=f"{jac / (f + jac):.2f}",
     ))  # fmt: skip
-    sf, rk4, rk4_casadi = m("rk4", "symforce"), m("rk4"), m("rk4", "casadi")
+    sf, rk4 = m("rk4", "symforce"), m("rk4")
+    casadi = _best_other(timed, precision, "rk4", ("casadi", "casadi_cse"))
     out.append(_target(
         "rk4", where, rk4 / sf, 0.85, f"{_ns(rk4)} / {_ns(sf)} ns = {rk4 / sf:.2f}", ops=ops["ours"][precision]["rk4"],
-        hoist_step=decided["hoist_step"], f_ratio=f"{f / m('f', 'symforce'):.2f}",
+        sf_ops=ops["symforce"]["rk4"], hoist_step=decided["hoist_step"],
         floor=_ns(floor_rk4) if floor_rk4 else "", share=f"{(floor_rk4 or 0) / sf:.2f}",
         unreachable=(floor_rk4 or 0) / sf > 0.85, left=_ns(0.85 * sf - (floor_rk4 or 0)),
-        ours_rest=_ns(rk4 - (floor_rk4 or 0)), casadi=_ns(rk4_casadi) if rk4_casadi < rk4 else "",
+        ours_rest=_ns(rk4 - (floor_rk4 or 0)), casadi=_ns(casadi[0]) if casadi and casadi[0] < rk4 else "",
     ))  # fmt: skip
+    if precision == "float":
+        plain = m("jacobians", "sympy")
+        r = m("jacobians") / plain
+        out.append(_target(
+            "float_jacobians", where, r, 1.0, f"{_ns(m('jacobians'))} / {_ns(plain)} ns = {r:.2f}",
+            zero_fill=decided["zero_fill_loop"],
+        ))  # fmt: skip
     return out
 
 
 def _targets(results: dict) -> list[dict]:
     rows = [
         t
+        for level, timed in results["levels"].items()
         for name, c in results["c"].items()
         for precision in PRECISIONS
-        for t in _c_targets(name, c, precision)
+        for t in _c_targets(name, c, timed[name], precision, level)
     ]
     for name, py in results["python"].items():
         sf = py["symforce_process"]["results"]
@@ -135,9 +153,14 @@ def _targets(results: dict) -> list[dict]:
         rows.append(_target("numpy", name, v, 100.0, f"{v:.1f} ns/state", n=f"{py['batch']['n']:,}"))
     g = results["generation"]["median"]
     rows.append(_target("derive", f"{results['machine']['cores']} cores", g, 10.0, f"{g:.1f} s"))
-    first = next(iter(results["mcu"]))
-    size = results["mcu"][first]["ours"]["f_jac_rk4"]
-    rows.append(_target("mcu", first, size, 2048.0, f"{size} bytes", functions=results["mcu_target"]))
+    for level, sizes in results["mcu_levels"].items():
+        for name, m in sizes.items():
+            size, per = m["ours"]["f_jac_rk4"], m["ours"]["per_function"]
+            shown = f"{size} bytes (" + " + ".join(str(per[k]) for k in results["mcu_target"]) + ")"
+            rows.append(_target(
+                "mcu", f"{name}, {level}", size, 2048.0, shown, functions=results["mcu_target"],
+                reported=name != next(iter(sizes)),
+            ))  # fmt: skip
     return rows
 
 
@@ -310,24 +333,33 @@ def _simulation_context(results: dict) -> dict:
 
 
 def _step_context(results: dict) -> dict:
-    """The step-and-Jacobians section (bench/stepjac.py): per model and precision, ns per call of each
-    implementation and function with its ratio to ours, and the operation counts."""
-    if "step" not in results:
+    """The step-and-Jacobians section (bench/stepjac.py): per level, model and precision, ns per call
+    of each implementation and function with its ratio to ours, and the operation counts."""
+    if "step_levels" not in results:
         return {"step": []}
     functions = ["rk4", "rk4_jacobians", "rk4_and_jacobians"]
+    labels = {
+        "ours": "ours (generated C)", "symforce": "SymForce, symbolic step", "symforce_cm": "SymForce, symbolic step, column-major",
+        "casadi": "CasADi codegen", "casadi_cse": "CasADi codegen, cse",
+    }  # fmt: skip
     tables = []
-    for name, r in results["step"].items():
-        ours_ops = results["c"][name]["ops"]["ours"] if name in results["c"] else {}
-        for precision in PRECISIONS:
-            rows = []
-            for key, label in (("ours", "ours (generated C)"), ("symforce", "SymForce, symbolic step"), ("casadi", "CasADi codegen")):
-                cells = []
-                for fn in functions:
-                    v, ours = _timing(r, key, precision, fn), _timing(r, "ours", precision, fn)
-                    cells.append("" if v is None else f"**{_ns(v)}**" if key == "ours" else f"{_ns(v)} ({v / ours:.2f})")
-                rows.append({"label": label, "cells": cells})
-            tables.append({"name": name, "precision": precision, "rows": rows})
-        tables[-1]["ops"] = {"ours": {fn: ours_ops.get("double", {}).get(fn, "") for fn in functions}, "symforce": r["ops"]["symforce"]}
+    for level, models in results["step_levels"].items():
+        for name, r in models.items():
+            ours_ops = results["c"][name]["ops"]["ours"] if name in results["c"] else {}
+            for precision in PRECISIONS:
+                rows = []
+                for key, label in labels.items():
+                    cells = []
+                    for fn in functions:
+                        v, ours = _timing(r, key, precision, fn), _timing(r, "ours", precision, fn)
+                        cells.append("" if v is None else f"**{_ns(v)}**" if key == "ours" else f"{_ns(v)} ({v / ours:.2f})")
+                    rows.append({"label": label, "cells": cells})
+                tables.append({"name": name, "precision": precision, "level": level, "rows": rows, "ops": None})
+            if level == "-O2":
+                tables[-1]["ops"] = {
+                    "ours": {fn: ours_ops.get("double", {}).get(fn, "") for fn in functions},
+                    "symforce": r["ops"]["symforce"],
+                }
     return {"step": tables, "step_functions": functions}
 
 
@@ -350,9 +382,11 @@ def markdown(results: dict) -> str:
         "functions": functions,
         "signatures": results["functions"],
         "spread": f"{_spread(results):.0%}",
+        "levels": list(results["levels"]),
         "c_tables": [
-            {"name": name, "precision": precision, **_c_table(c, precision, functions)}
-            for name, c in results["c"].items()
+            {"name": name, "precision": precision, "level": level, **_c_table(c, precision, functions)}
+            for level, models in results["levels"].items()
+            for name, c in models.items()
             for precision in PRECISIONS
         ],
         "ops": [
@@ -362,6 +396,7 @@ def markdown(results: dict) -> str:
                 "ours": c["ops"]["ours"],
                 "sympy": c["ops"]["sympy"].get(fn, ""),
                 "symforce": c["ops"]["symforce"].get(fn, ""),
+                "symforce_cm": c["ops"]["symforce_cm"].get(fn, ""),
             }
             for name, c in results["c"].items()
             for fn in functions
@@ -369,7 +404,11 @@ def markdown(results: dict) -> str:
         "python": [_python(results, name, py, functions) for name, py in results["python"].items()],
         "trajectories": [_trajectory(name, tr) for name, tr in results["trajectory"].items()],
         "generation": results["generation"],
-        "mcu": [_mcu(name, m, functions) for name, m in results["mcu"].items()],
+        "mcu": [
+            {**_mcu(name, m, functions), "level": level}
+            for level, sizes in results["mcu_levels"].items()
+            for name, m in sizes.items()
+        ],
         "mcu_target": results["mcu_target"],
         **_real_world_context(results),
         **_simulation_context(results),

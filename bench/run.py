@@ -136,7 +136,7 @@ def our_ops(model_name: str) -> dict[str, dict[str, str]]:
     }
 
 
-def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Path) -> dict:
+def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Path, level: str = "-O2") -> dict:
     model, frame, entry = build_model(name), builtin_airframe(AIRFRAME), manifest["models"][name]
     impls = []
     for target in C_TARGETS:
@@ -147,17 +147,15 @@ def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Pat
                 "ours", "ours (generated C)" + (", float" * (precision == "float")), precision, symbols
             )
         )
-        impls += [
-            sources.sympy_source(model, precision),
-            sources.casadi_source(model, precision),
-            sources.symforce_source(model, precision, entry),
-        ]
+        impls.append(sources.sympy_source(model, precision))
+        impls += [sources.casadi_source(model, precision, key=key) for key in sources.CASADI_OPTIONS]
+        impls += [sources.symforce_source(model, precision, entry, cm) for cm in (False, True)]
         floor = sources.floor_source(model, precision)
         impls += [floor] if floor else []
         impls.append(sources.empty_source(precision))
     started = time.perf_counter()
-    library = cbench.build(model, impls, build / name)
-    print(f"bench: {name}: harness built in {time.perf_counter() - started:.1f} s", flush=True)
+    library = cbench.build(model, impls, build / name / cbench.level_folder(level), level=level)
+    print(f"bench: {name} {level}: harness built in {time.perf_counter() - started:.1f} s", flush=True)
     x, u, p = cbench.sample(model, frame, TABLE_ROWS, SEED)
     harness = cbench.Harness(library, model, x, u, p)
     errors, cases = {}, []
@@ -171,7 +169,7 @@ def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Pat
     print(f"bench: {name}: {len(errors)} implementation/function pairs agree with the reference", flush=True)
     started = time.perf_counter()
     timings = harness.time(cases, args.repeats, args.batch_ms, SEED)
-    print(f"bench: {name}: C timings in {time.perf_counter() - started:.1f} s", flush=True)
+    print(f"bench: {name} {level}: C timings in {time.perf_counter() - started:.1f} s", flush=True)
     return {
         "timings": {"/".join(k): v for k, v in timings.items()},
         "labels": {f"{i.key}/{i.precision}": i.label for i in impls},
@@ -179,7 +177,8 @@ def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Pat
         "ops": {
             "ours": our_ops(name),
             "sympy": next(i.ops for i in impls if i.key == "sympy"),
-            "symforce": entry["ops"],
+            "symforce": {**entry["ops"], "rk4": entry["step"]["ops"]["rk4"]},
+            "symforce_cm": entry["ops_column_major"],
         },
         "floor_calls": len(sources.trig_calls(model.rhs)),
         "targets": {
@@ -352,14 +351,25 @@ def run_all(args: argparse.Namespace) -> dict:
         fn.name: {"targets": sorted(fn.targets), "inputs": list(fn.inputs), "outputs": list(fn.outputs)}
         for fn in BENCHED
     }
-    results["c"], harnesses = {}, {}
-    for name in args.models:
-        r = c_benchmarks(name, manifest, args, build)
-        harnesses[name] = (r.pop("harness"), r.pop("inputs"))
-        results["c"][name] = r
-    results["step"] = {
-        name: stepjac.benchmark(name, manifest, build, args.repeats, args.batch_ms, SEED) for name in args.models
+    results["c"], results["levels"], harnesses = {}, {}, {}
+    for level in cbench.LEVELS:  # -O2 first: its harness is the one Python and trajectories reuse
+        results["levels"][level] = {}
+        for name in args.models:
+            r = c_benchmarks(name, manifest, args, build, level)
+            if level == "-O2":
+                harnesses[name] = (r.pop("harness"), r.pop("inputs"))
+                results["c"][name] = r
+            else:
+                r.pop("harness"), r.pop("inputs")
+            results["levels"][level][name] = {"timings": r["timings"], "errors": r["errors"], "labels": r["labels"]}
+    results["step_levels"] = {
+        level: {
+            name: stepjac.benchmark(name, manifest, build, args.repeats, args.batch_ms, SEED, level)
+            for name in args.models
+        }
+        for level in cbench.LEVELS
     }
+    results["step"] = results["step_levels"]["-O2"]
     first = args.models[0]
     harness, (x, u, p) = harnesses[first]
     results["python"] = {
@@ -371,7 +381,11 @@ def run_all(args: argparse.Namespace) -> dict:
     }
     results["trajectory"] = {first: trajectories(first, harness, args)}
     results["generation"] = generation(args.derive_repeats)
-    results["mcu"] = {name: mcu.sizes(build_model(name), build / "mcu" / name) for name in args.models}
+    results["mcu_levels"] = {
+        level: {name: mcu.sizes(build_model(name), build / "mcu" / cbench.level_folder(level) / name, level) for name in args.models}
+        for level in mcu.LEVELS
+    }
+    results["mcu"] = results["mcu_levels"][mcu.LEVELS[0]]
     results["mcu_target"] = list(mcu.TARGET)
     print("bench: Cortex-M4F sizes done", flush=True)
     section = time.perf_counter()

@@ -27,6 +27,7 @@ from derive.model import Model
 
 __all__ = [
     "BENCHED",
+    "CASADI_OPTIONS",
     "CTYPE",
     "Impl",
     "benched",
@@ -68,6 +69,7 @@ class Impl:
 
     ``symbols`` maps a function name to the exported symbol; ``sources`` are (file name, text,
     language) to write and compile, empty for ours (the committed generated C is compiled as it is).
+    ``column_major``: matrices are written column by column (Eigen's own order) instead of row by row.
     """
 
     key: str
@@ -76,6 +78,7 @@ class Impl:
     symbols: dict[str, str]
     sources: list[tuple[str, str, str]] = field(default_factory=list)
     ops: dict[str, int] = field(default_factory=dict)
+    column_major: bool = False
 
 
 def c_signature(fn: Function, name: str, precision: str) -> str:
@@ -153,12 +156,20 @@ def sympy_source(model: Model, precision: str) -> Impl:
 # -- CasADi's code generation, from the CasADi backend's functions -------------------------------------
 
 
+#: CasADi's configurations, each timed (the tables show both; the targets take the faster per
+#: function): the backend's ``SX`` graphs (the scalar expressions, already expanded: an ``MX`` graph
+#: would only call them), code-generated as they are, and with CasADi's common-subexpression
+#: elimination (the Function option ``cse``, CasADi 3.6 and later), which merges the repeated
+#: subexpressions the SymPy-to-SX walk and the algorithmic Jacobians leave.
+CASADI_OPTIONS = {"casadi": {}, "casadi_cse": {"cse": True}}
+
+
 def casadi_functions(
-    model: Model, prefix: str, functions: tuple[Function, ...] = BENCHED
+    model: Model, prefix: str, functions: tuple[Function, ...] = BENCHED, options: dict | None = None
 ) -> dict[str, ca.Function]:
     """Every one of ``functions`` from the backend's outputs (f_and_jacobians from those of f and
     jacobians; one whose outputs the backend lacks is left out), matrices densified and transposed so
-    their column-major storage is row-major."""
+    their column-major storage is row-major; ``options`` are the Functions' (:data:`CASADI_OPTIONS`)."""
     fns = build_functions(model)
     sx = {"x": ca.SX.sym("x", model.nx), "u": ca.SX.sym("u", model.nu), "p": ca.SX.sym("p", model.npar)}
     sx["dt"] = ca.SX.sym("dt")
@@ -172,6 +183,7 @@ def casadi_functions(
             f"{_symbol(prefix, model, fn)}_eval",
             [sx[a] for a in fn.inputs],
             [row_major(results[a]) for a in fn.outputs],
+            options or {},
         )
         for fn in functions
         if all(a in results for a in fn.outputs)
@@ -179,10 +191,12 @@ def casadi_functions(
 
 
 def casadi_code(
-    model: Model, precision: str, names: tuple[str, ...], fns: dict[str, ca.Function] | None = None
+    model: Model, precision: str, names: tuple[str, ...], fns: dict[str, ca.Function] | None = None,
+    key: str = "casadi",
 ) -> tuple[str, dict[str, str]]:
-    """CasADi's generated C (``casadi_real`` = the precision) of ``names``; returns (code, name -> eval name)."""
-    prefix = _prefix("ca", precision)
+    """CasADi's generated C (``casadi_real`` = the precision) of ``names``; returns (code, name -> eval
+    name). ``key`` (a configuration of :data:`CASADI_OPTIONS`) prefixes the file's helpers."""
+    prefix = _prefix("ca" if key == "casadi" else key, precision)
     fns = fns or casadi_functions(model, prefix)
     generator = ca.CodeGenerator(
         f"{prefix}_{model.name}.c", {"with_header": False, "casadi_real": CTYPE[precision]}
@@ -209,17 +223,19 @@ def _casadi_wrapper(fn: Function, eval_fn: ca.Function, name: str, precision: st
     )
 
 
-def casadi_source(model: Model, precision: str, functions: tuple[Function, ...] = BENCHED) -> Impl:
+def casadi_source(
+    model: Model, precision: str, functions: tuple[Function, ...] = BENCHED, key: str = "casadi"
+) -> Impl:
     """CasADi's generated C plus the uniform wrappers of those of ``functions`` it has, in one
-    translation unit."""
-    prefix = _prefix("ca", precision)
-    fns = casadi_functions(model, prefix, functions)
-    code, _ = casadi_code(model, precision, tuple(fns), fns)
+    translation unit; ``key`` names the configuration (:data:`CASADI_OPTIONS`)."""
+    prefix = _prefix("ca" if key == "casadi" else key, precision)
+    fns = casadi_functions(model, prefix, functions, CASADI_OPTIONS[key])
+    code, _ = casadi_code(model, precision, tuple(fns), fns, key)
     wrappers = [_casadi_wrapper(fn, fns[fn.name], _symbol(prefix, model, fn), precision) for fn in functions if fn.name in fns]
     text = code + "\n/* Uniform wrappers of bench/run.py */\n" + "\n".join(wrappers)
-    label = "CasADi codegen" + (", casadi_real=float" if precision == "float" else "")
+    label = "CasADi codegen" + ", cse" * (key == "casadi_cse") + (", casadi_real=float" if precision == "float" else "")
     symbols = {fn.name: _symbol(prefix, model, fn) for fn in functions if fn.name in fns}
-    return Impl("casadi", label, precision, symbols, [(f"{prefix}_{model.name}.c", text, "c")])
+    return Impl(key, label, precision, symbols, [(f"{prefix}_{model.name}.c", text, "c")])
 
 
 # -- SymForce's C++ (generated by bench/symforce_gen.py in .venv-bench) --------------------------------
@@ -230,41 +246,46 @@ def eigen_view(model: Model, ctype: str, a: Array) -> str:
     return f"*reinterpret_cast<const Eigen::Matrix<{ctype}, {a.size(model)}, 1> *>({a.name})"
 
 
-def eigen_map(model: Model, ctype: str, a: Array) -> str:
+def eigen_map(model: Model, ctype: str, a: Array, column_major: bool = False) -> str:
     """The output buffer ``a`` as an ``Eigen::Map``; a matrix as its transpose (Eigen is column-major,
-    so SymForce's transpose is stored as ours, row-major)."""
+    so SymForce's transpose is stored as ours, row-major), or with ``column_major`` as it is."""
     rows, cols = (a.sizes(model) + (1,))[:2]
-    return f"Eigen::Map<Eigen::Matrix<{ctype}, {rows if cols == 1 else f'{cols}, {rows}'}{', 1' * (cols == 1)}>>({a.name})"
+    shape = f"{rows}, 1" if cols == 1 else f"{rows}, {cols}" if column_major else f"{cols}, {rows}"
+    return f"Eigen::Map<Eigen::Matrix<{ctype}, {shape}>>({a.name})"
 
 
-def symforce_source(model: Model, precision: str, entry: dict) -> Impl:
+def symforce_source(model: Model, precision: str, entry: dict, column_major: bool = False) -> Impl:
     """extern "C" wrappers around SymForce's templated functions (``entry``: the manifest of the model).
 
     Inputs are the harness's buffers viewed as ``Eigen::Matrix`` without a copy (the harness aligns
     them to 64 bytes, stack arrays of 16 bytes or more are 16-byte aligned on x86-64); outputs are
-    ``Eigen::Map`` s, SymForce's ``use_maps_for_outputs`` option; a matrix output is SymForce's
-    transpose (Eigen is column-major), so its storage is row-major.
+    ``Eigen::Map`` s, SymForce's ``use_maps_for_outputs`` option. A matrix output is SymForce's
+    transpose (Eigen is column-major), so its storage is row-major as ours; with ``column_major``, the
+    functions with a matrix output only, each matrix as it is (Eigen's own order, SymForce at its
+    best; the harness reads it back transposed). ``rk4`` is SymForce's symbolic step
+    (bench/symforce_gen.py ``generate_step``: its CSE spans the four stages).
     """
-    prefix, t, cpp = _prefix("sf", precision), CTYPE[precision], entry["cpp"]
-
+    key = "symforce_cm" if column_major else "symforce"
+    prefix, t = _prefix(key, precision), CTYPE[precision]
+    cpp = entry["cpp_column_major"] if column_major else {**entry["cpp"], "rk4": entry["step"]["cpp"]["rk4"]}
+    functions = [fn for fn in BENCHED if fn.name in cpp]
     text = [
         f"// SymForce C++ ({precision}) of {model.name} behind the uniform wrappers of bench/run.py.",
         "#include <Eigen/Core>",
     ]
-    text += [f'#include "{cpp[fn.name]["header"]}"' for fn in BENCHED if fn.name in cpp]
+    text += [f'#include "{cpp[fn.name]["header"]}"' for fn in functions]
     text += ['extern "C" {', ""]
-    for fn in BENCHED:
-        if fn.step:
-            text.append(_rk4(model, prefix, precision, fn))
-            continue
-        args = ", ".join([eigen_view(model, t, a) for a in fn.input_arrays()] + [eigen_map(model, t, a) for a in fn.output_arrays()])
-        call = f"    {cpp[fn.name]['function']}<{t}>({args});"
+    for fn in functions:
+        ins = [eigen_view(model, t, a) if a.shape else a.name for a in fn.input_arrays()]
+        outs = [eigen_map(model, t, a, column_major) for a in fn.output_arrays()]
+        call = f"    {cpp[fn.name]['function']}<{t}>({', '.join(ins + outs)});"
         text += [c_signature(fn, _symbol(prefix, model, fn), precision), "{", call, "}", ""]
     text += ['}  // extern "C"', ""]
-    label = "SymForce C++" + (" <float>" if precision == "float" else "")
-    symbols = {fn.name: _symbol(prefix, model, fn) for fn in BENCHED}
+    label = "SymForce C++" + ", column-major" * column_major + (" <float>" if precision == "float" else "")
+    symbols = {fn.name: _symbol(prefix, model, fn) for fn in functions}
     files = [(f"{prefix}_{model.name}.cpp", "\n".join(text), "c++")]
-    return Impl("symforce", label, precision, symbols, files, dict(entry["ops"]))
+    ops = dict(entry["ops_column_major"] if column_major else {**entry["ops"], "rk4": entry["step"]["ops"]["rk4"]})
+    return Impl(key, label, precision, symbols, files, ops, column_major)
 
 
 # -- the sin/cos floor -----------------------------------------------------------------------------------

@@ -9,7 +9,7 @@
 * CasADi: ``rk4`` and ``rk4_jacobians`` (its algorithmic derivative) through its C code generation.
 
 Every implementation is checked against the reference (derive/reference.py) before it is timed, in
-one harness per model (bench/cbench.py) built with :data:`bench.cbench.CFLAGS`.
+one harness per model and optimization level (bench/cbench.py, :data:`bench.cbench.LEVELS`).
 """
 
 from __future__ import annotations
@@ -31,45 +31,52 @@ __all__ = ["FUNCTIONS", "benchmark"]
 FUNCTIONS: tuple[Function, ...] = tuple(by_name(n) for n in ("rk4", "rk4_jacobians", "rk4_and_jacobians"))
 
 
-def symforce_step_source(model: Model, precision: str, entry: dict) -> Impl:
+def symforce_step_source(model: Model, precision: str, entry: dict, column_major: bool = False) -> Impl:
     """extern "C" wrappers around SymForce's symbolic step and step-with-Jacobians (``entry``: the
-    model's manifest entry ``step``), inputs viewed in place, outputs as ``Eigen::Map``."""
-    prefix, t, cpp = f"sfstep{'32' * (precision == 'float')}", CTYPE[precision], entry["cpp"]
+    model's manifest entry ``step``), inputs viewed in place, outputs as ``Eigen::Map``. With
+    ``column_major``, the Jacobians only, as SymForce writes them (Eigen's own order)."""
+    key = "symforce_cm" if column_major else "symforce"
+    prefix, t = f"{key}step{'32' * (precision == 'float')}", CTYPE[precision]
+    cpp = entry["cpp_column_major"] if column_major else entry["cpp"]
+    fused = by_name("rk4_and_jacobians")
+    functions = [fn for fn in FUNCTIONS if fn.name in cpp or (fn.name == "rk4_jacobians" and fused.name in cpp)]
 
     text = [f"// SymForce C++ ({precision}) of {model.name}'s step, behind the uniform wrappers.", "#include <Eigen/Core>"]
     text += [f'#include "{cpp[name]["header"]}"' for name in cpp]
     text += ['extern "C" {', ""]
-    fused = by_name("rk4_and_jacobians")
     symbols = {}
-    for fn in FUNCTIONS:
+    for fn in functions:
         symbol = f"{prefix}_{model.name}_{fn.name}"
         symbols[fn.name] = symbol
         target = fn if fn.name in cpp else fused  # rk4_jacobians: the fused one with a local x_next
         ins = ", ".join([eigen_view(model, t, a) if a.shape else a.name for a in fn.input_arrays()])
         body = [] if fn.name in cpp else [f"    {t} x_next[{model.nx}];"]
-        outs = ", ".join(eigen_map(model, t, a) for a in target.output_arrays())
+        outs = ", ".join(eigen_map(model, t, a, column_major) for a in target.output_arrays())
         body.append(f"    {cpp[target.name]['function']}<{t}>({ins}, {outs});")
         text += [c_signature(fn, symbol, precision), "{", *body, "}", ""]
     text += ['}  // extern "C"', ""]
-    label = "SymForce C++, symbolic step" + (" <float>" if precision == "float" else "")
+    label = "SymForce C++, symbolic step" + ", column-major" * column_major + (" <float>" if precision == "float" else "")
     files = [(f"{prefix}_{model.name}.cpp", "\n".join(text), "c++")]
-    return Impl("symforce", label, precision, symbols, files, dict(entry["ops"]))
+    ops = entry["ops_column_major"] if column_major else entry["ops"]
+    return Impl(key, label, precision, symbols, files, dict(ops), column_major)
 
 
-def benchmark(name: str, manifest: dict, build: Path, repeats: int, batch_ms: float, seed: int) -> dict:
-    """Check, then time every implementation of :data:`FUNCTIONS` for one model (ns per call)."""
+def benchmark(
+    name: str, manifest: dict, build: Path, repeats: int, batch_ms: float, seed: int, level: str = "-O2"
+) -> dict:
+    """Check, then time every implementation of :data:`FUNCTIONS` for one model (ns per call), built
+    at the optimization ``level`` (:data:`bench.cbench.LEVELS`)."""
     model, frame = build_model(name), builtin_airframe("os4")
     impls = []
     for target in C_TARGETS:
         ours = {fn.name: f"{name}{target.suffix}_{fn.name}" for fn in FUNCTIONS}
         label = "ours (generated C)" + (", float" * (target.precision == "float"))
-        impls += [
-            Impl("ours", label, target.precision, ours),
-            symforce_step_source(model, target.precision, manifest["models"][name]["step"]),
-            sources.casadi_source(model, target.precision, FUNCTIONS),
-        ]
+        step = manifest["models"][name]["step"]
+        impls.append(Impl("ours", label, target.precision, ours))
+        impls += [symforce_step_source(model, target.precision, step, cm) for cm in (False, True)]
+        impls += [sources.casadi_source(model, target.precision, FUNCTIONS, key) for key in sources.CASADI_OPTIONS]
     started = time.perf_counter()
-    library = cbench.build(model, impls, build / name / "step", FUNCTIONS)
+    library = cbench.build(model, impls, build / name / f"step_{cbench.level_folder(level)}", FUNCTIONS, level)
     x, u, p = cbench.sample(model, frame, cbench.TABLE_ROWS, seed)
     harness = cbench.Harness(library, model, x, u, p, FUNCTIONS)
     errors, cases = {}, []
@@ -79,9 +86,9 @@ def benchmark(name: str, manifest: dict, build: Path, repeats: int, batch_ms: fl
                 errors[f"{impl.key}/{impl.precision}/{fn.name}"] = harness.check(impl, fn, cbench.CHECK_ROWS)
                 cases.append(cbench.Case(impl, fn.name))
     timings = harness.time(cases, repeats, batch_ms, seed)
-    print(f"bench: {name}: the step and its Jacobians in {time.perf_counter() - started:.1f} s", flush=True)
+    print(f"bench: {name} {level}: the step and its Jacobians in {time.perf_counter() - started:.1f} s", flush=True)
     return {
         "timings": {"/".join(k): v for k, v in timings.items()},
         "errors": errors,
-        "ops": {"symforce": manifest["models"][name]["step"]["ops"]},
+        "ops": {"symforce": step["ops"], "symforce_cm": step["ops_column_major"]},
     }

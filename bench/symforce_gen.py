@@ -76,6 +76,18 @@ def _total_ops(path: Path) -> int:
     return int(match.group(1))
 
 
+def _cpp(inputs: Values, outputs: Values, name: str, out: Path) -> tuple[dict, int]:
+    """SymForce's C++ of one function (``CppConfig(use_maps_for_outputs=True)``): its header and
+    function name, and its "Total ops"."""
+    cg = codegen.Codegen(inputs, outputs, codegen.CppConfig(use_maps_for_outputs=True), name=name)
+    paths = cg.generate_function(output_dir=out / "cpp", skip_directory_nesting=True, namespace="sfbench")
+    header = next(p for p in paths.generated_files if p.suffix == ".h")
+    function = "".join(w.capitalize() for w in name.split("_"))
+    if not re.search(rf"\b{function}\(", header.read_text(encoding="utf-8")):
+        raise RuntimeError(f"symforce_gen: {header} does not define {function}")
+    return {"header": str(header), "function": f"sfbench::{function}"}, _total_ops(header)
+
+
 def generate(name: str, out: Path) -> dict:
     """Generate the C++ and Python functions of one model into ``out``; returns its manifest entry."""
     model = build_model(name)
@@ -90,22 +102,16 @@ def generate(name: str, out: Path) -> dict:
         return sf.Matrix(m.shape[0], m.shape[1], [to_symforce(e, table) for e in m])
 
     inputs = Values(x=x, u=u, p=p)
-    entry: dict = {"cpp": {}, "python": {}, "ops": {}}
+    entry: dict = {"cpp": {}, "python": {}, "ops": {}, "cpp_column_major": {}, "ops_column_major": {}}
     for fn in BENCHED:
         if fn.expressions is None:
             continue
         mats = dict(zip(fn.outputs, map(matrix, fn.matrices(model))))
         cpp = Values(**{a: m.T if m.shape[1] > 1 else m for a, m in mats.items()})
-        cg = codegen.Codegen(
-            inputs, cpp, codegen.CppConfig(use_maps_for_outputs=True), name=f"{name}_{fn.name}"
-        )
-        paths = cg.generate_function(output_dir=out / "cpp", skip_directory_nesting=True, namespace="sfbench")
-        header = next(p for p in paths.generated_files if p.suffix == ".h")
-        function = "".join(w.capitalize() for w in f"{name}_{fn.name}".split("_"))
-        if not re.search(rf"\b{function}\(", header.read_text(encoding="utf-8")):
-            raise RuntimeError(f"symforce_gen: {header} does not define {function}")
-        entry["cpp"][fn.name] = {"header": str(header), "function": f"sfbench::{function}"}
-        entry["ops"][fn.name] = _total_ops(header)
+        entry["cpp"][fn.name], entry["ops"][fn.name] = _cpp(inputs, cpp, f"{name}_{fn.name}", out)
+        if any(m.shape[1] > 1 for m in mats.values()):  # Eigen's own layout: the matrices as they are
+            cm = _cpp(inputs, Values(**mats), f"{name}_{fn.name}_cm", out)
+            entry["cpp_column_major"][fn.name], entry["ops_column_major"][fn.name] = cm
         cg = codegen.Codegen(inputs, Values(**mats), codegen.PythonConfig(), name=f"{name}_{fn.name}")
         paths = cg.generate_function(
             output_dir=out / "python", skip_directory_nesting=True, namespace="sfbench"
@@ -166,22 +172,16 @@ def generate_step(name: str, out: Path) -> dict:
     p = sf.Matrix(model.npar, 1, [sf.Symbol(q.name) for q in model.params])
     dt = sf.Symbol("dt")
     x_next = symbolic_rk4(model, x, u, p, dt)
+    A_d, B_d = x_next.jacobian(x), x_next.jacobian(u)
+    inputs = Values(x=x, u=u, p=p, dt=dt)
     outputs = {
         "rk4": Values(x_next=x_next),
         # transposed: Eigen is column-major, so A_d^T's storage is A_d row-major, the layout of ours
-        "rk4_and_jacobians": Values(x_next=x_next, A_d=x_next.jacobian(x).T, B_d=x_next.jacobian(u).T),
+        "rk4_and_jacobians": Values(x_next=x_next, A_d=A_d.T, B_d=B_d.T),
     }
     entry: dict = {"cpp": {}, "ops": {}}
     for fn_name in STEP_FUNCTIONS:
-        cg = codegen.Codegen(
-            Values(x=x, u=u, p=p, dt=dt), outputs[fn_name], codegen.CppConfig(use_maps_for_outputs=True),
-            name=f"{name}_step_{fn_name}",
-        )  # fmt: skip
-        paths = cg.generate_function(output_dir=out / "cpp", skip_directory_nesting=True, namespace="sfbench")
-        header = next(p for p in paths.generated_files if p.suffix == ".h")
-        function = "".join(w.capitalize() for w in f"{name}_step_{fn_name}".split("_"))
-        if not re.search(rf"\b{function}\(", header.read_text(encoding="utf-8")):
-            raise RuntimeError(f"symforce_gen: {header} does not define {function}")
-        entry["cpp"][fn_name] = {"header": str(header), "function": f"sfbench::{function}"}
-        entry["ops"][fn_name] = _total_ops(header)
+        entry["cpp"][fn_name], entry["ops"][fn_name] = _cpp(inputs, outputs[fn_name], f"{name}_step_{fn_name}", out)
+    cm = _cpp(inputs, Values(x_next=x_next, A_d=A_d, B_d=B_d), f"{name}_step_rk4_and_jacobians_cm", out)
+    entry["cpp_column_major"], entry["ops_column_major"] = {"rk4_and_jacobians": cm[0]}, {"rk4_and_jacobians": cm[1]}
     return entry
