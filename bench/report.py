@@ -76,16 +76,20 @@ def _spread(results: dict) -> float:
     )
 
 
-def _target(kind: str, where: str, measured: float, limit: float, shown: str, **why: object) -> dict:
-    """One row of the targets table; ``why`` holds the numbers of the template's note on a miss."""
+def _target(
+    kind: str, where: str, measured: float, limit: float, shown: str, reported: bool = False, **why: object
+) -> dict:
+    """One row of the targets table; ``why`` holds the numbers of the template's note on a miss;
+    ``reported``: measured against the limit for information, not a target (no note on a miss)."""
     met, ratio = measured <= limit, measured / limit
     margin = f"{1 - ratio:.0%} below the limit" if met else f"{ratio - 1:.0%} above the limit"
-    return {"kind": kind, "where": where, "shown": shown, "met": met, "margin": margin, "noisy": abs(ratio - 1) < NOISE, "why": why}  # fmt: skip
+    return {"kind": kind, "where": where, "shown": shown, "met": met, "margin": margin, "noisy": abs(ratio - 1) < NOISE, "reported": reported, "why": why}  # fmt: skip
 
 
 def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> list[dict]:
     """The C targets of one model, precision and optimization level (``c``: the model's -O2 results,
-    for the op counts; ``timed``: its timings at ``level``); the floor one only where there is a floor."""
+    for the op counts; ``timed``: its timings at ``level``); the floor one at -O2 only (the floor's own
+    code changes with the level as much as ours), and only where there is a floor."""
     m = lambda fn, key="ours": _timing(timed, key, precision, fn)
     where, ops, out, decided = f"{name}, {precision}, {level}", c["ops"], [], c["targets"][precision]
     floor_f, floor_j, floor_rk4 = (m(fn, "floor") for fn in ("f", "jacobians", "rk4"))
@@ -359,6 +363,7 @@ def _step_context(results: dict) -> dict:
                 tables[-1]["ops"] = {
                     "ours": {fn: ours_ops.get("double", {}).get(fn, "") for fn in functions},
                     "symforce": r["ops"]["symforce"],
+                    "symforce_cm": r["ops"]["symforce_cm"],
                 }
     return {"step": tables, "step_functions": functions}
 

@@ -7,8 +7,8 @@ reference (:mod:`derive.reference`) evaluates, and every implementation exposes 
 harness calls them all through the same pointer types. Outputs are dense and row-major everywhere
 (every entry written), as in our generated C.
 
-An RK4 that a tool does not provide (SymPy, SymForce) is composed around that tool's ``f`` by
-:func:`derive.codegen.c_rk4_statements`, the very statements our own ``rk4`` is made of.
+SymPy has no RK4: its ``rk4`` is composed around its ``f`` by :func:`derive.codegen.c_rk4_statements`,
+the very statements our own ``rk4`` is made of. SymForce's is its symbolic step (bench/symforce_gen.py).
 """
 
 from __future__ import annotations
@@ -197,7 +197,7 @@ def casadi_code(
     """CasADi's generated C (``casadi_real`` = the precision) of ``names``; returns (code, name -> eval
     name). ``key`` (a configuration of :data:`CASADI_OPTIONS`) prefixes the file's helpers."""
     prefix = _prefix("ca" if key == "casadi" else key, precision)
-    fns = fns or casadi_functions(model, prefix)
+    fns = fns or casadi_functions(model, prefix, options=CASADI_OPTIONS[key])
     generator = ca.CodeGenerator(
         f"{prefix}_{model.name}.c", {"with_header": False, "casadi_real": CTYPE[precision]}
     )
