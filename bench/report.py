@@ -92,6 +92,8 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
     code changes with the level as much as ours), and only where there is a floor."""
     m = lambda fn, key="ours": _timing(timed, key, precision, fn)
     where, ops, out, decided = f"{name}, {precision}, {level}", c["ops"], [], c["targets"][precision]
+    # The float Jacobians clear their zeros in a loop only when compiled for size (-Os).
+    decided = {**decided, "zero_fill_loop": decided["zero_fill_loop"] and level.startswith("-Os")}
     floor_f, floor_j, floor_rk4 = (m(fn, "floor") for fn in ("f", "jacobians", "rk4"))
     if floor_f is not None and level == "-O2":
         r, (best, key) = m("f") / floor_f, _best_other(timed, precision, "f")
@@ -157,13 +159,14 @@ def _targets(results: dict) -> list[dict]:
         rows.append(_target("numpy", name, v, 100.0, f"{v:.1f} ns/state", n=f"{py['batch']['n']:,}"))
     g = results["generation"]["median"]
     rows.append(_target("derive", f"{results['machine']['cores']} cores", g, 10.0, f"{g:.1f} s"))
+    first_level = next(iter(results["mcu_levels"]))  # -Os: the 2 KiB budget is for a size build
     for level, sizes in results["mcu_levels"].items():
         for name, m in sizes.items():
             size, per = m["ours"]["f_jac_rk4"], m["ours"]["per_function"]
             shown = f"{size} bytes (" + " + ".join(str(per[k]) for k in results["mcu_target"]) + ")"
             rows.append(_target(
                 "mcu", f"{name}, {level}", size, 2048.0, shown, functions=results["mcu_target"],
-                reported=name != next(iter(sizes)),
+                reported=name != next(iter(sizes)) or level != first_level,
             ))  # fmt: skip
     return rows
 

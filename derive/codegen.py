@@ -37,10 +37,12 @@ class CTarget:
     """One C precision and the decisions made for it.
 
     ``hoist_step``: the RK4 step computes the terms of u and p once, outside its four stages (the
-    double build: measured faster on hosts). ``zero_fill_loop``: arrays with more than
+    double build: measured faster on hosts). ``zero_fill_loop``: when the file is compiled for size
+    (``__OPTIMIZE_SIZE__``, which gcc and clang define at -Os and -Oz), arrays with more than
     :data:`_ZERO_FILL_MIN` structural zeros are cleared in a loop first (the float build: keeps
-    table6_plus's f + jacobians + rk4 under 2 KiB on a Cortex-M4F); otherwise every entry is
-    stored once (measured fastest on hosts).
+    table6_plus's f + jacobians + rk4 under 2 KiB on a Cortex-M4F at -Os); at every other level,
+    and always without it, every entry is stored once (measured fastest on hosts: gcc turns the
+    loop into memset or ``rep stos``).
     """
 
     target: str

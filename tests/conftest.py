@@ -139,9 +139,11 @@ def compile_objects(cc: str, flags: list[str], sources: list[Path], folder: Path
         return list(pool.map(one, sources))
 
 
-def build_c_library(sources: list[Path], out: Path, precision: str, include: Path = GENERATED_C, functions=None):
+def build_c_library(
+    sources: list[Path], out: Path, precision: str, include: Path = GENERATED_C, functions=None, opt: str = "-O2"
+):
     cc = require_tool("gcc", "gcc")
-    flags = [*STRICT, "-O2", "-fPIC", f"-I{include}"]
+    flags = [*STRICT, opt, "-fPIC", f"-I{include}"]
     objects = compile_objects(cc, flags, sources, out.parent)
     cmd = [cc, "-shared", *map(str, objects), "-o", str(out), "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)

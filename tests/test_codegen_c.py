@@ -12,13 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import GENERATED_C as GENERATED
-from conftest import OS4, PRECISIONS, STRICT, compile_objects, require_tool
+from conftest import OS4, PRECISIONS, STRICT, build_c_library, compile_objects, nominal, require_tool
 from conftest import c_sources as sources
 
+from derive import catalog
 from derive.airframes import builtin_airframe
 from derive.catalog import ALL_MODELS
+from derive.functions import for_target
 from derive.physics import build_model
-from derive.reference import random_points
+from derive.reference import inputs_of, random_points
 
 CORTEX_M4F = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 
@@ -35,6 +37,33 @@ def test_every_file_compiles_warning_free(request, tmp_path, compiler, package, 
         assert library.sources == sources(precision) and library.flags[: len(STRICT) + 1] == [*STRICT, "-O2"]
         return
     compile_objects(cc, [*STRICT, "-O2"], sources(precision), tmp_path)
+
+
+def test_the_size_build_computes_bit_for_bit_what_the_speed_build_computes(tmp_path, libraries):
+    """The float C clears its Jacobians' structural zeros in a loop under ``__OPTIMIZE_SIZE__`` only
+    (gcc and clang define it at -Os) and stores every zero otherwise. Built at -Os, every float
+    function of x, u and p of every model gives exactly the outputs of the -O2 library (the numeric
+    tests' build) at 64 points: the loop writes the zeros the stores write."""
+    cc = require_tool("gcc", "gcc")
+    macros = subprocess.run([cc, "-Os", "-dM", "-E", "-"], input="", capture_output=True, text=True, check=True)
+    assert "#define __OPTIMIZE_SIZE__ 1" in macros.stdout
+    files = sources("float")
+    assert all("#if defined(__OPTIMIZE_SIZE__)" in f.read_text() for f in files)  # every model has one
+    small, fast = build_c_library(files, tmp_path / "libsmall.so", "float", opt="-Os"), libraries["float"]
+    compared = 0
+    for name in ALL_MODELS:
+        model = catalog.build(name)
+        x, u, p = random_points(model, 64, seed=11, nominal=nominal(model))
+        for fn in for_target("c_float", model=model):
+            if not set(fn.inputs) <= {"x", "u", "p", "dt", "U"}:
+                continue
+            args = inputs_of(model, fn.name, x, u, p)
+            for i in range(64):
+                point = [a[..., i] if np.ndim(a) else a for a in args]
+                for a, b in zip(small.evaluate(model, fn.name, *point), fast.evaluate(model, fn.name, *point), strict=True):
+                    np.testing.assert_array_equal(a, b, err_msg=f"{name} {fn.name} at point {i}")
+            compared += 1
+    assert compared >= 12 * 6
 
 
 #: Custom models (``generate --options``) whose h reads no u: without wind, the mocap and rpm outputs
