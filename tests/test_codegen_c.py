@@ -42,28 +42,34 @@ def test_every_file_compiles_warning_free(request, tmp_path, compiler, package, 
 def test_the_size_build_computes_bit_for_bit_what_the_speed_build_computes(tmp_path, libraries):
     """The float C clears its Jacobians' structural zeros in a loop under ``__OPTIMIZE_SIZE__`` only
     (gcc and clang define it at -Os) and stores every zero otherwise. Built at -Os, every float
-    function of x, u and p of every model gives exactly the outputs of the -O2 library (the numeric
-    tests' build) at 64 points: the loop writes the zeros the stores write."""
+    function with such a branch, of every model, gives exactly the outputs of the -O2 library (the
+    numeric tests' build, which tests/test_cross_implementations.py checks against the reference)
+    at 1000 points: the loop writes the zeros the stores write."""
     cc = require_tool("gcc", "gcc")
     macros = subprocess.run([cc, "-Os", "-dM", "-E", "-"], input="", capture_output=True, text=True, check=True)
     assert "#define __OPTIMIZE_SIZE__ 1" in macros.stdout
     files = sources("float")
-    assert all("#if defined(__OPTIMIZE_SIZE__)" in f.read_text() for f in files)  # every model has one
+    branched = {  # model -> the functions whose body has the branch
+        f.stem.removesuffix("_f32"): set(re.findall(r"^void \w+?_f32_(\w+)\([^{]*\{[^}]*?^#if defined\(__OPTIMIZE_SIZE__\)",
+                                                    f.read_text(), re.MULTILINE))
+        for f in files
+    }  # fmt: skip
+    assert all("jacobians" in names and "f_and_jacobians" in names for names in branched.values()), branched
     small, fast = build_c_library(files, tmp_path / "libsmall.so", "float", opt="-Os"), libraries["float"]
     compared = 0
     for name in ALL_MODELS:
         model = catalog.build(name)
-        x, u, p = random_points(model, 64, seed=11, nominal=nominal(model))
+        x, u, p = random_points(model, 1000, seed=11, nominal=nominal(model))
         for fn in for_target("c_float", model=model):
-            if not set(fn.inputs) <= {"x", "u", "p", "dt", "U"}:
+            if fn.name not in branched[name]:
                 continue
             args = inputs_of(model, fn.name, x, u, p)
-            for i in range(64):
+            for i in range(1000):
                 point = [a[..., i] if np.ndim(a) else a for a in args]
                 for a, b in zip(small.evaluate(model, fn.name, *point), fast.evaluate(model, fn.name, *point), strict=True):
                     np.testing.assert_array_equal(a, b, err_msg=f"{name} {fn.name} at point {i}")
             compared += 1
-    assert compared >= 12 * 6
+    assert compared == sum(map(len, branched.values()))
 
 
 #: Custom models (``generate --options``) whose h reads no u: without wind, the mocap and rpm outputs
