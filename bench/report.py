@@ -132,7 +132,8 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
         r = m("jacobians") / plain
         out.append(_target(
             "float_jacobians", where, r, 1.0, f"{_ns(m('jacobians'))} / {_ns(plain)} ns = {r:.2f}",
-            zero_fill=decided["zero_fill_loop"],
+            zero_fill=decided["zero_fill_loop"], ours_ops=ops["ours"][precision]["jacobians"],
+            sympy_ops=ops["sympy"].get("jacobians", ""),
         ))  # fmt: skip
     return out
 
