@@ -41,7 +41,7 @@ eva: $(STAMP)
 	$(PY) -m derive.eva $(MODEL)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check derive tests
+	$(VENV)/bin/ruff check derive tests bench
 
 clean:
 	rm -rf build .pytest_cache

@@ -62,15 +62,15 @@ def level_folder(level: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", level).strip("_")
 
 
-#: Flags of every translation unit of the harness at -O2.
-CFLAGS = ["-O2", "-std=c99", "-fPIC"]
+#: Flags of every C translation unit of the harness, after its level's (:data:`LEVELS`).
+CFLAGS = ["-std=c99", "-fPIC"]
 #: Eigen for SymForce's C++: Debian's libeigen3-dev if installed, else the copy CasADi's wheel ships.
 EIGEN_DIR = next(
     d
     for d in (Path("/usr/include/eigen3"), Path(ca.__file__).parent / "include" / "eigen3")
     if (d / "Eigen").is_dir()
 )
-CXXFLAGS = ["-O2", "-std=c++17", "-fPIC", f"-I{EIGEN_DIR}"]
+CXXFLAGS = ["-std=c++17", "-fPIC", f"-I{EIGEN_DIR}"]
 PRECISIONS = ("double", "float")
 #: Largest relative error (:func:`derive.reference.relative_error`) an implementation may show.
 TOLERANCE = {"double": 1e-9, "float": 2e-4}
@@ -159,7 +159,7 @@ def build(
     objects, commands = [], []
     for source, lang, extra in units:
         obj = out / (source.stem + (".cpp.o" if lang == "c++" else ".o"))
-        flags = [*LEVELS[level], *(CXXFLAGS if lang == "c++" else CFLAGS)[1:]]
+        flags = [*LEVELS[level], *(CXXFLAGS if lang == "c++" else CFLAGS)]
         commands.append([cxx if lang == "c++" else cc, *flags, *extra, "-c", str(source), "-o", str(obj)])
         objects.append(str(obj))
     with ThreadPoolExecutor(max_workers=os.cpu_count()) as pool:

@@ -217,7 +217,7 @@ def own_sizes(model: Model, functions: tuple[Function, ...], level: str, out: Pa
     out.mkdir(parents=True, exist_ok=True)
     source = ROOT / "generated" / "c" / f"{model.name}_f32.c"
     obj = out / f"ours_{model.name}_f32{level}.o"
-    flags = [level, *MCU_FLAGS[1:], *_SECTIONS, "-fstack-usage", "-fcallgraph-info=su"]
+    flags = [*_flags(level), *_SECTIONS, "-fstack-usage", "-fcallgraph-info=su"]
     _run([CC, *flags, "-std=c99", f"-I{source.parent}", "-c", str(source), "-o", str(obj)])
     code = {name: size for name, kind, size in _symbols(obj) if kind in "tT"}
     frames, calls = _stack(obj.with_suffix(".su")), _calls(obj.with_suffix(".ci"))

@@ -47,20 +47,22 @@ def _best_other(c: dict, precision: str, function: str, keys: tuple[str, ...] = 
     return min(values) if values else None
 
 
+def _cells(c: dict, key: str, precision: str, functions: list[str]) -> list[str]:
+    """One table row's cells: ns per call of ``key``'s functions, each with its ratio to ours (ours in bold)."""
+    cells = []
+    for fn in functions:
+        v, ours = _timing(c, key, precision, fn), _timing(c, "ours", precision, fn)
+        cells.append("" if v is None else f"**{_ns(v)}**" if key == "ours" else f"{_ns(v)} ({v / ours:.2f})")
+    return cells
+
+
 def _c_table(c: dict, precision: str, functions: list[str]) -> dict:
     """Rows of label and cells (ns, ratio to ours), and the "ours / best other" row."""
     rows = []
     for key in ORDER:
         label = c["labels"].get(f"{key}/{precision}")
-        if label is None:
-            continue
-        cells = []
-        for fn in functions:
-            v, ours = _timing(c, key, precision, fn), _timing(c, "ours", precision, fn)
-            cells.append(
-                "" if v is None else f"**{_ns(v)}**" if key == "ours" else f"{_ns(v)} ({v / ours:.2f})"
-            )
-        rows.append({"label": label, "cells": cells})
+        if label is not None:
+            rows.append({"label": label, "cells": _cells(c, key, precision, functions)})
     best = [(_timing(c, "ours", precision, fn), _best_other(c, precision, fn)) for fn in functions]
     ratio = [f"**{ours / b[0]:.2f}** (vs {SHORT[b[1]]})" if b else "" for ours, b in best]
     return {"rows": rows, "ratio": ratio}
@@ -355,13 +357,7 @@ def _step_context(results: dict) -> dict:
         for name, r in models.items():
             ours_ops = results["c"][name]["ops"]["ours"] if name in results["c"] else {}
             for precision in PRECISIONS:
-                rows = []
-                for key, label in labels.items():
-                    cells = []
-                    for fn in functions:
-                        v, ours = _timing(r, key, precision, fn), _timing(r, "ours", precision, fn)
-                        cells.append("" if v is None else f"**{_ns(v)}**" if key == "ours" else f"{_ns(v)} ({v / ours:.2f})")
-                    rows.append({"label": label, "cells": cells})
+                rows = [{"label": label, "cells": _cells(r, key, precision, functions)} for key, label in labels.items()]
                 tables.append({"name": name, "precision": precision, "level": level, "rows": rows, "ops": None})
             if level == "-O2":
                 tables[-1]["ops"] = {

@@ -164,6 +164,11 @@ def sympy_source(model: Model, precision: str) -> Impl:
 CASADI_OPTIONS = {"casadi": {}, "casadi_cse": {"cse": True}}
 
 
+def _casadi_prefix(key: str, precision: str) -> str:
+    """The symbol prefix of a CasADi configuration (:data:`CASADI_OPTIONS`): ``ca``, ``casadi_cse``, ..."""
+    return _prefix("ca" if key == "casadi" else key, precision)
+
+
 def casadi_functions(
     model: Model, prefix: str, functions: tuple[Function, ...] = BENCHED, options: dict | None = None
 ) -> dict[str, ca.Function]:
@@ -196,7 +201,7 @@ def casadi_code(
 ) -> tuple[str, dict[str, str]]:
     """CasADi's generated C (``casadi_real`` = the precision) of ``names``; returns (code, name -> eval
     name). ``key`` (a configuration of :data:`CASADI_OPTIONS`) prefixes the file's helpers."""
-    prefix = _prefix("ca" if key == "casadi" else key, precision)
+    prefix = _casadi_prefix(key, precision)
     fns = fns or casadi_functions(model, prefix, options=CASADI_OPTIONS[key])
     generator = ca.CodeGenerator(
         f"{prefix}_{model.name}.c", {"with_header": False, "casadi_real": CTYPE[precision]}
@@ -228,7 +233,7 @@ def casadi_source(
 ) -> Impl:
     """CasADi's generated C plus the uniform wrappers of those of ``functions`` it has, in one
     translation unit; ``key`` names the configuration (:data:`CASADI_OPTIONS`)."""
-    prefix = _prefix("ca" if key == "casadi" else key, precision)
+    prefix = _casadi_prefix(key, precision)
     fns = casadi_functions(model, prefix, functions, CASADI_OPTIONS[key])
     code, _ = casadi_code(model, precision, tuple(fns), fns, key)
     wrappers = [_casadi_wrapper(fn, fns[fn.name], _symbol(prefix, model, fn), precision) for fn in functions if fn.name in fns]
