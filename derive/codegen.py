@@ -25,6 +25,7 @@ from derive.printing import (
     PrintedStep,
     load_order,
     print_c,
+    print_c_number,
     print_python,
     python_entry,
 )  # fmt: skip
@@ -36,13 +37,15 @@ __all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_outputs", "c_rk4_statem
 class CTarget:
     """One C precision and the decisions made for it.
 
-    ``hoist_step``: the RK4 step computes the terms of u and p once, outside its four stages (the
-    double build: measured faster on hosts). ``zero_fill_loop``: when the file is compiled for size
-    (``__OPTIMIZE_SIZE__``, which gcc and clang define at -Os and -Oz), arrays with more than
-    :data:`_ZERO_FILL_MIN` structural zeros are cleared in a loop first (the float build: keeps
-    table6_plus's f + jacobians + rk4 under 2 KiB on a Cortex-M4F at -Os); at every other level,
-    and always without it, every entry is stored once (measured fastest on hosts: gcc turns the
-    loop into memset or ``rep stos``).
+    ``hoist_step``: the RK4 step computes the terms of u and p once, outside its four stages, and
+    the sines and cosines of the angles once, at x, carrying them to the other stage points by
+    angle addition (:data:`NEAR_ANGLE`); measured faster on hosts. ``small_step`` and
+    ``zero_fill_loop`` apply when the file is compiled for size (``__OPTIMIZE_SIZE__``, which gcc
+    and clang define at -Os and -Oz), and keep table6_plus's float f + jacobians + rk4 under 2 KiB
+    on a Cortex-M4F at -Os: the step calls f four times instead, and arrays with more than
+    :data:`_ZERO_FILL_MIN` structural zeros are cleared in a loop first. At every other level, and
+    always without them, every entry is stored once (measured fastest on hosts: gcc turns the loop
+    into memset or ``rep stos``).
     """
 
     target: str
@@ -51,16 +54,24 @@ class CTarget:
     suffix: str
     note: str
     hoist_step: bool
+    small_step: bool
     zero_fill_loop: bool
 
 
 C_TARGETS = (
-    CTarget("c_double", "double", "double", "", "Build with the system math library (-lm).", True, False),
+    CTarget("c_double", "double", "double", "", "Build with the system math library (-lm).", True, False, False),
     CTarget(
         "c_float", "float", "float", "_f32",
-        "Single precision: float literals and sinf/cosf/sqrtf only, no double arithmetic.", False, True,
+        "Single precision: float literals and sinf/cosf/sqrtf only, no double arithmetic.", True, True, True,
     ),
 )  # fmt: skip
+#: A stage point's angle within this (rad) of the step's start gets its sine and cosine from the
+#: start's by angle addition, with the Taylor series of sin d and cos d - 1 (so the four stages share
+#: one sin and cos per angle); a farther one calls sin and cos. 0.25 rad covers a 1 kHz step up to
+#: 250 rad/s and a 100 Hz step up to 25 rad/s (the last stage moves by dt times the rate).
+NEAR_ANGLE = 0.25
+#: Half an ulp of 1: the series' remainder at NEAR_ANGLE stays below a sixteenth of it.
+_UNIT_ROUNDOFF = {"double": 2.0**-53, "float": 2.0**-24}
 _ZERO_FILL_MIN = 8
 #: Where the four RK4 stages evaluate f (the comments of the step's Jacobians).
 _STAGE_POINTS = ("x", "x + dt/2 k1", "x + dt/2 k2", "x + dt k3")
@@ -154,7 +165,7 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
         body = printed.bodies[fn.name]
         sizes = {a.name: _c_size(model, a) for a in fn.output_arrays()}
         entry = {
-            "name": f"{fname}_{fn.name}", "storage": "", "doc": _doc(model, fn, fn.doc), "ops": printed.ops[fn.name],
+            "name": f"{fname}_{fn.name}", "storage": "", "only_if": "", "small": None, "doc": _doc(model, fn, fn.doc), "ops": printed.ops[fn.name],
             "params": _c_params(model, fn), "unused": [], "loads": (), "temps": [], "stores": [], "cleared": [],
         }  # fmt: skip
         if isinstance(body, Printed):
@@ -163,15 +174,27 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
             out.append({**entry, "shape": "expressions", "unused": unused,
                         **_c_body(body, target.ctype, sizes, target.zero_fill_loop)})  # fmt: skip
         elif isinstance(body, PrintedStep):
-            stage_name = f"{fname}_{fn.name}_stage"
+            stage_name, near_name = f"{fname}_{fn.name}_stage", f"{fname}_{fn.name}_sincos"
             c = {"const": True, "name": "c", "size": str(body.n_invariants)}
-            out.append(_static_stage(
-                stage_name, "The state derivative at x with the terms of u and p precomputed in c (one RK4 stage).",
-                body.stage, target, _c_params(model, by_name("f"), (c,)), {"xdot": sizes["x_next"]},
-            ))  # fmt: skip
+            extra = (c, {"const": True, "name": "sc", "size": str(2 * len(body.angles))}) if body.angles else (c,)
+            doc = "The state derivative at x with the terms of u and p precomputed in c (one RK4 stage)."
+            if body.angles:
+                names = ", ".join(model.state_names[i] for i in body.angles)
+                doc = doc[:-1] + f" and sc = {{sin, cos}} of {names} at x."
+            helpers = [_static_stage(stage_name, doc, body.stage, target, _c_params(model, by_name("f"), extra),
+                                     {"xdot": sizes["x_next"]})]  # fmt: skip
+            if body.angles:
+                helpers.append(_sincos_near(near_name, target, printed.literals))
+            speed_only = "!defined(__OPTIMIZE_SIZE__)" if target.small_step else ""
+            # inline: measured faster at -O2, where gcc calls both otherwise (MISRA C rule 8.10: static)
+            out += [{**helper, "storage": "static inline ", "only_if": speed_only} for helper in helpers]
             step = _rk4_context(model, target, stage_name, "c, ", printed.literals)
+            step["angles"] = [{"state": i, "k": 2 * k} for k, i in enumerate(body.angles)]
+            step["near"] = near_name
+            step["n_sc"] = 2 * len(body.angles)
+            small = _rk4_context(model, target, f"{fname}_f", "", printed.literals) if target.small_step else None
             out.append({**entry, "shape": "hoisted step", **_c_body(body.invariants, target.ctype, {}, False),
-                        "n_invariants": body.n_invariants, "rk4": step})  # fmt: skip
+                        "n_invariants": body.n_invariants, "rk4": step, "small": small})  # fmt: skip
         elif isinstance(body, PrintedChain):
             stage_name = f"{fname}_{fn.name}_stage"
             j = {"const": False, "name": "J", "size": str(body.n_nonzeros)}
@@ -196,12 +219,53 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
     return out
 
 
+def _series(precision: str, first: int) -> list[tuple[int, float]]:
+    """(degree, coefficient) of the Taylor series of sin d (``first`` 3, the terms after d) or
+    cos d - 1 (``first`` 2), to the last degree whose next term is below a sixteenth of the unit
+    roundoff at |d| = NEAR_ANGLE (the series alternate, so the next term bounds the remainder)."""
+    terms, n = [], first
+    while True:
+        terms.append((n, (-1) ** (n // 2) / math.factorial(n)))
+        n += 2
+        if NEAR_ANGLE**n / math.factorial(n) < _UNIT_ROUNDOFF[precision] / 16:
+            return terms
+
+
+def _horner(coefficients: list[str], x: str) -> str:
+    """c0 + x*(c1 + x*(c2 ...)) printed."""
+    text = coefficients[-1]
+    for c in reversed(coefficients[:-1]):
+        text = f"{c} + {x}*({text})"
+    return text
+
+
+def _sincos_near(name: str, target: CTarget, literals: dict) -> dict:
+    """The step's static helper: sin and cos of a + d from those of a (see :data:`NEAR_ANGLE`)."""
+    number = lambda v: print_c_number(v, target.precision)
+    sin_terms, cos_terms = _series(target.precision, 3), _series(target.precision, 2)
+    sin_d = f"d*({_horner([literals['one']] + [number(c) for _, c in sin_terms], 'd2')})"
+    cos_d = f"d2*({_horner([number(c) for _, c in cos_terms], 'd2')})"
+    suffix = "f" if target.precision == "float" else ""
+    real = lambda n: {"const": False, "name": n, "size": ""}
+    return {
+        "name": name, "storage": "static ", "small": None, "shape": "sincos near", "unused": [], "loads": (), "temps": [],
+        "stores": [], "cleared": [],
+        "ops": f"{2 * len(sin_terms) + 2 * len(cos_terms) + 7} (or sin{suffix} and cos{suffix})",
+        "doc": (f"sc = {{sin, cos}}(a + d) from s = sin(a) and co = cos(a): for |d| <= {number(NEAR_ANGLE)}, by angle "
+                f"addition with the Taylor series of sin d (to d^{sin_terms[-1][0]}) and cos d - 1 (to "
+                f"d^{cos_terms[-1][0]}), whose remainder there is below a sixteenth of the unit roundoff; otherwise "
+                f"sin{suffix} and cos{suffix} of at = a + d."),
+        "params": [real("s"), real("co"), real("d"), real("at"), {"const": False, "name": "sc", "size": "2"}],
+        "near": {"bound": number(NEAR_ANGLE), "sin_d": sin_d, "cos_d": cos_d, "sin": f"sin{suffix}", "cos": f"cos{suffix}"},
+    }  # fmt: skip
+
+
 def _static_stage(name: str, doc: str, stage: Printed, target: CTarget, params: list[dict], sizes: dict[str, str]) -> dict:
     """A step's static stage function: ``stage`` printed with ``params`` (u or p marked unused if it
     reads neither), every entry stored."""
     used = {array for _, array, _ in stage.loads}
     return {
-        "name": name, "storage": "static ", "ops": str(stage.ops), "shape": "expressions", "doc": doc, "params": params,
+        "name": name, "storage": "static ", "only_if": "", "small": None, "ops": str(stage.ops), "shape": "expressions", "doc": doc, "params": params,
         "unused": [a for a in ("u", "p") if a not in used], **_c_body(stage, target.ctype, sizes, False),
     }  # fmt: skip
 
@@ -228,10 +292,11 @@ def _rk4_context(model: Model, target: CTarget, stage: str, extra: str, literals
     """What the ``rk4_steps`` macro needs: the stage call, sizes, literals, the quaternion."""
     if literals is None:
         literals = print_c(model, (), target.precision, False).literals
+    suffix = "f" if target.precision == "float" else ""
     return {
         "ctype": target.ctype, "nx": f"{model.name.upper()}_NX", "stage": stage, "extra": extra,
-        "lit": literals, "quaternion": list(model.unit_quaternion),
-        "sqrt": "sqrtf" if target.precision == "float" else "sqrt",
+        "lit": literals, "quaternion": list(model.unit_quaternion), "angles": [],
+        "sqrt": f"sqrt{suffix}", "sin": f"sin{suffix}", "cos": f"cos{suffix}",
     }  # fmt: skip
 
 

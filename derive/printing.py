@@ -36,6 +36,7 @@ __all__ = [
     "print_python",
     "python_entry",
     "rk4_hoisting",
+    "step_angles",
 ]
 
 _MAX_POWER_AS_PRODUCT = 8
@@ -141,9 +142,29 @@ def kernel(model: Model, fn: Function) -> Kernel:
     return _kernel(model, fn.name, tuple(zip(fn.outputs, fn.matrices(model))))
 
 
-def _step_kernels(model: Model) -> tuple[Kernel, Kernel]:
-    """The two halves of a hoisted RK4 step: the terms of u and p (into ``c``) and the stage."""
+@cache
+def step_angles(model: Model) -> tuple[int, ...]:
+    """The states whose sine and cosine f takes (the Euler angles; none for a quaternion model), in
+    state order: a stage of a shared-trigonometry step reads them from ``sc``."""
+    found = {a.args[0] for e in model.rhs for a in e.atoms(sp.sin, sp.cos)}
+    return tuple(i for i, s in enumerate(model.x) if s in found)
+
+
+def _angle_symbols(model: Model) -> dict[sp.Expr, sp.Symbol]:
+    """sin(x_i) and cos(x_i) of every :func:`step_angles` state -> the symbol a stage reads instead."""
+    out = {}
+    for i in step_angles(model):
+        x = model.x[i]
+        out[sp.sin(x)], out[sp.cos(x)] = sp.Symbol(f"sin_{x.name}", real=True), sp.Symbol(f"cos_{x.name}", real=True)
+    return out
+
+
+def _step_kernels(model: Model, shared_trig: bool) -> tuple[Kernel, Kernel]:
+    """The two halves of a hoisted RK4 step: the terms of u and p (into ``c``) and the stage; with
+    ``shared_trig``, the stage reads the sines and cosines of the angles instead of computing them."""
     _, values, core = rk4_hoisting(model)
+    if shared_trig:
+        core = sp.ImmutableMatrix(core.xreplace(_angle_symbols(model)))
     return _kernel(model, "rk4_invariants", (("c", values),)), _kernel(model, "rk4_stage", (("xdot", core),))
 
 
@@ -311,8 +332,9 @@ def local_names(model: Model) -> dict[sp.Symbol, tuple[str, str, int]]:
 
 
 def load_order(load: tuple[str, str, int]) -> tuple[int, int]:
-    """The order a body loads its inputs in: x, then u, p and U, each by index."""
-    return "xupU".index(load[1]), load[2]
+    """The order a body loads its inputs in: x, then u, p, U and a stage's sines and cosines (sc),
+    each by index."""
+    return ("x", "u", "p", "U", "sc").index(load[1]), load[2]
 
 
 @dataclass(frozen=True)
@@ -331,11 +353,15 @@ class Printed:
 
 @dataclass(frozen=True)
 class PrintedStep:
-    """A hoisted RK4 step: ``invariants`` (terms of u and p, stored in ``c``) and the ``stage`` in x, c."""
+    """A hoisted RK4 step: ``invariants`` (terms of u and p, stored in ``c``) and the ``stage`` in x, c;
+    with shared trigonometry, the stage also reads ``sc``: the sine and cosine of each state of
+    ``angles`` (sc[2k], sc[2k + 1] for the k-th), which the step computes once at x and carries to
+    the other stage points by angle addition."""
 
     invariants: Printed
     stage: Printed
     n_invariants: int
+    angles: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -418,6 +444,7 @@ def _print_file(
     model: Model, functions: tuple[Function, ...], make_printer: Callable[[dict[sp.Symbol, str]], CodePrinter],
     hoist_step: bool, invariant: Callable[[int], str] = lambda i: f"c[{i}]",
     element: Callable[[str, int], str] = lambda array, i: f"{array}[{i}]",
+    shared_trig: bool = False,
 ) -> PrintedFile:
     names = local_names(model)
     printer = make_printer({s: n[0] for s, n in names.items()})
@@ -436,11 +463,17 @@ def _print_file(
             bodies[fn.name], ops[fn.name] = body, str(body.ops)
         elif hoist_step:
             symbols = rk4_hoisting(model)[0]
-            invariants, stage = _step_kernels(model)
-            hoisted = make_printer({**{s: n[0] for s, n in names.items()}, **{c: invariant(i) for i, c in enumerate(symbols)}})
-            step = PrintedStep(_printed(model, invariants, printer, names), _printed(model, stage, hoisted, names), len(symbols))
+            invariants, stage = _step_kernels(model, shared_trig)
+            angles = step_angles(model) if shared_trig else ()
+            trig = {s: (s.name, "sc", k) for k, s in enumerate(_angle_symbols(model).values())} if shared_trig else {}
+            staged = {**names, **trig}
+            hoisted = make_printer({**{s: n[0] for s, n in staged.items()}, **{c: invariant(i) for i, c in enumerate(symbols)}})
+            step = PrintedStep(
+                _printed(model, invariants, printer, names), _printed(model, stage, hoisted, staged), len(symbols), angles
+            )  # fmt: skip
             bodies[fn.name] = step
-            ops[fn.name] = f"{step.invariants.ops} once + 4 x {step.stage.ops} + {stages}"
+            shared = f" + sin/cos of {len(angles)} angles once, then by angle addition" if angles else ""
+            ops[fn.name] = f"{step.invariants.ops} once + 4 x {step.stage.ops} + {stages}{shared}"
         else:
             f_ops = kernel(model, by_name("f")).ops
             bodies[fn.name], ops[fn.name] = None, f"4 x f ({4 * f_ops}) + {stages}"
@@ -452,7 +485,12 @@ def _print_file(
 def print_c(model: Model, functions: tuple[Function, ...], precision: str, hoist_step: bool) -> PrintedFile:
     """A C file's functions printed in ``precision`` (``double`` or ``float``); ``hoist_step``
     splits the RK4 step into the terms of u and p and a stage function."""
-    return _print_file(model, functions, lambda names: _CPrinter(names, precision), hoist_step)
+    return _print_file(model, functions, lambda names: _CPrinter(names, precision), hoist_step, shared_trig=True)
+
+
+def print_c_number(value: float, precision: str) -> str:
+    """A number as the C printer of ``precision`` writes it (``0.5``, ``0.5F``)."""
+    return _CPrinter({}, precision).doprint(sp.Float(value))
 
 
 def print_python(model: Model, functions: tuple[Function, ...], module: str = "math") -> PrintedFile:

@@ -20,7 +20,7 @@ from derive.airframes import builtin_airframe
 from derive.catalog import ALL_MODELS
 from derive.functions import for_target
 from derive.physics import build_model
-from derive.reference import inputs_of, random_points
+from derive.reference import inputs_of, random_points, reference, relative_error
 
 CORTEX_M4F = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 
@@ -39,12 +39,16 @@ def test_every_file_compiles_warning_free(request, tmp_path, compiler, package, 
     compile_objects(cc, [*STRICT, "-O2"], sources(precision), tmp_path)
 
 
-def test_the_size_build_computes_bit_for_bit_what_the_speed_build_computes(tmp_path, libraries):
-    """The float C clears its Jacobians' structural zeros in a loop under ``__OPTIMIZE_SIZE__`` only
-    (gcc and clang define it at -Os) and stores every zero otherwise. Built at -Os, every float
-    function with such a branch, of every model, gives exactly the outputs of the -O2 library (the
-    numeric tests' build, which tests/test_cross_implementations.py checks against the reference)
-    at 1000 points: the loop writes the zeros the stores write."""
+def test_the_size_build_computes_what_the_speed_build_computes(tmp_path, libraries):
+    """The float C has two configurations: under ``__OPTIMIZE_SIZE__`` (gcc and clang define it at
+    -Os) it clears its Jacobians' structural zeros in a loop, and its rk4 calls f four times;
+    otherwise it stores every zero and its rk4 hoists the terms of u and p and shares the angles'
+    sin and cos among the stages. Built at -Os, every float function with such a branch, of every
+    model, at 1000 points: the Jacobians give exactly the outputs of the -O2 library (the numeric
+    tests' build, which tests/test_cross_implementations.py checks against the reference), since
+    the loop writes the zeros the stores write; rk4, a different evaluation order, is checked
+    against the reference (SymPy lambdify) with the float tolerance of the cross-implementation
+    test."""
     cc = require_tool("gcc", "gcc")
     macros = subprocess.run([cc, "-Os", "-dM", "-E", "-"], input="", capture_output=True, text=True, check=True)
     assert "#define __OPTIMIZE_SIZE__ 1" in macros.stdout
@@ -54,20 +58,29 @@ def test_the_size_build_computes_bit_for_bit_what_the_speed_build_computes(tmp_p
                                                     f.read_text(), re.MULTILINE))
         for f in files
     }  # fmt: skip
-    assert all("jacobians" in names and "f_and_jacobians" in names for names in branched.values()), branched
+    assert all({"jacobians", "f_and_jacobians", "rk4"} <= names for names in branched.values()), branched
     small, fast = build_c_library(files, tmp_path / "libsmall.so", "float", opt="-Os"), libraries["float"]
+    tol = PRECISIONS["float"][3]
     compared = 0
     for name in ALL_MODELS:
         model = catalog.build(name)
-        x, u, p = random_points(model, 1000, seed=11, nominal=nominal(model))
+        x, u, p = (v.astype(np.float32).astype(float) for v in random_points(model, 1000, seed=11, nominal=nominal(model)))
         for fn in for_target("c_float", model=model):
             if fn.name not in branched[name]:
                 continue
             args = inputs_of(model, fn.name, x, u, p)
-            for i in range(1000):
-                point = [a[..., i] if np.ndim(a) else a for a in args]
-                for a, b in zip(small.evaluate(model, fn.name, *point), fast.evaluate(model, fn.name, *point), strict=True):
-                    np.testing.assert_array_equal(a, b, err_msg=f"{name} {fn.name} at point {i}")
+            if fn.step:
+                ref = reference(model)
+                got = np.stack([small.evaluate(model, fn.name, *[a[..., i] if np.ndim(a) else a for a in args])[0]
+                                for i in range(1000)], axis=-1)  # fmt: skip
+                (value,) = ref.evaluate(fn.name, *args)
+                err = relative_error(got, value, ref.coupled_step_magnitude(*args)).max()
+                assert err <= tol, f"{name} {fn.name} at -Os: relative error {err:.3g} > {tol:g}"
+            else:
+                for i in range(1000):
+                    point = [a[..., i] if np.ndim(a) else a for a in args]
+                    for a, b in zip(small.evaluate(model, fn.name, *point), fast.evaluate(model, fn.name, *point), strict=True):
+                        np.testing.assert_array_equal(a, b, err_msg=f"{name} {fn.name} at point {i}")
             compared += 1
     assert compared == sum(map(len, branched.values()))
 
@@ -115,7 +128,7 @@ def test_float_build_cross_compiles_for_cortex_m4f_without_double_or_heap(tmp_pa
 def _function_bodies(code: str) -> dict[str, str]:
     """Function name -> body text, in definition order, for the generated C's layout."""
     bodies: dict[str, str] = {}
-    for match in re.finditer(r"^(?:static )?void (\w+)\((.*?)^}", code, flags=re.DOTALL | re.MULTILINE):
+    for match in re.finditer(r"^(?:static (?:inline )?)?void (\w+)\((.*?)^}", code, flags=re.DOTALL | re.MULTILINE):
         bodies[match.group(1)] = match.group(2)
     return bodies
 
@@ -125,8 +138,8 @@ def test_generated_c_has_no_heap_recursion_or_mutable_globals():
         code = src.read_text()
         assert "malloc" not in code and "free(" not in code
         # "static" only on helper functions: no file-scope or function-scope variables with state.
-        assert not re.search(r"\bstatic\b(?! void \w+\()", code), src.name
-        assert not re.search(r"^(?!static void|void)[A-Za-z_].*;$", code, flags=re.MULTILINE), f"file-scope data in {src.name}"
+        assert not re.search(r"\bstatic\b(?! (?:inline )?void \w+\()", code), src.name
+        assert not re.search(r"^(?!static (?:inline )?void|void)[A-Za-z_].*;$", code, flags=re.MULTILINE), f"file-scope data in {src.name}"
         lines = [ln for ln in code.splitlines() if ln.startswith("#include")]
         assert lines == ["#include <math.h>", f'#include "{src.stem.removesuffix("_f32")}.h"'], src.name
         # No recursion, direct or mutual: a function only calls functions defined before it.

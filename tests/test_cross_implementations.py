@@ -17,7 +17,9 @@ from conftest import HOVER, PRECISIONS, load, load_numpy, nominal, scalar_evalua
 
 from derive import casadi_backend
 from derive.catalog import ALL_MODELS, build
+from derive.codegen import NEAR_ANGLE
 from derive.functions import by_name, for_target
+from derive.printing import step_angles
 from derive.reference import DT, inputs_of, random_points, reference, relative_error, special_points
 
 N = 1000
@@ -210,3 +212,39 @@ def test_step_jacobians_equal_central_differences_of_rk4(name, implementation, l
                 column = (up - down) / (2 * h)
                 scale = np.abs(matrix[:, j]).max() + 1e-12
                 assert np.abs(matrix[:, j] - column).max() <= 5e-6 * scale, (name, "A_d" if which == 0 else "B_d", j)
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("name", [m for m in ALL_MODELS if step_angles(build(m))])
+def test_the_steps_shared_trigonometry_holds_on_both_sides_of_its_bound(name, precision, libraries):
+    """The C rk4 computes the angles' sin and cos once, at x, and at the other three stage points by
+    angle addition with short series where the stage moves the angle by at most NEAR_ANGLE, calling
+    sin and cos beyond. At one state with large rates, 80 step lengths from 1 ms to 0.2 s take every
+    stage increment from far inside the bound to far outside (the test checks that both occur, from
+    the reference's own stages), and the step equals the reference's (SymPy lambdify) to the
+    cross-implementation tolerance at each."""
+    model = build(name)
+    ref, tol, dtype = reference(model), PRECISIONS[precision][3], PRECISIONS[precision][1]
+    x = special_points(model, nominal(model), HOVER)[0][1].copy()
+    angles = list(step_angles(model))
+    x[angles] = [0.7, 0.4, -2.0]
+    x[[model.state_names.index(n) for n in ("X_dot", "Y_dot", "Z_dot")]] = [3.0, -2.0, 1.0]
+    rates = [i for i, q in enumerate(model.states) if q.unit == "rad/s" and i not in angles][:3]
+    x[rates] = [20.0, -15.0, 8.0]
+    u = np.full(model.nu, HOVER * 1.1)
+    p = nominal(model)
+    x, u, p = (np.asarray(v, dtype=dtype).astype(float) for v in (x, u, p))
+    inside = outside = 0
+    for dt in np.geomspace(1e-3, 0.2, 80):
+        dt = float(np.asarray(dt, dtype=dtype))
+        f = lambda s: ref.evaluate("f", s, u, p)[0]
+        k1 = f(x)
+        k2 = f(x + dt / 2 * k1)
+        k3 = f(x + dt / 2 * k2)
+        for d in np.concatenate([dt / 2 * k1[angles], dt / 2 * k2[angles], dt * k3[angles]]):
+            inside, outside = inside + (abs(d) <= NEAR_ANGLE), outside + (abs(d) > NEAR_ANGLE)
+        (got,) = libraries[precision].evaluate(model, "rk4", x, u, p, dt)
+        (value,) = ref.evaluate("rk4", x, u, p, dt)
+        err = relative_error(got, value, ref.coupled_step_magnitude(x, u, p, dt)).max()
+        assert err <= tol, f"{name} {precision} rk4 at dt = {dt:g}: relative error {err:.3g} > {tol:g}"
+    assert inside >= 30 and outside >= 30, (inside, outside)
