@@ -126,8 +126,7 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
         "rk4", where, rk4 / sf, 0.85, f"{_ns(rk4)} / {_ns(sf)} ns = {rk4 / sf:.2f}", ops=ops["ours"][precision]["rk4"],
         sf_ops=ops["symforce"]["rk4"], hoist_step=decided["hoist_step"],
         floor=_ns(floor_rk4) if floor_rk4 else "", share=f"{(floor_rk4 or 0) / sf:.2f}",
-        unreachable=(floor_rk4 or 0) / sf > 0.85, left=_ns(0.85 * sf - (floor_rk4 or 0)),
-        ours_rest=_ns(rk4 - (floor_rk4 or 0)), casadi=_ns(casadi[0]) if casadi and casadi[0] < rk4 else "",
+        casadi=_ns(casadi[0]) if casadi and casadi[0] < rk4 else "",
     ))  # fmt: skip
     if precision == "float":
         plain = m("jacobians", "sympy")

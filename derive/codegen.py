@@ -180,7 +180,7 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
             doc = "The state derivative at x with the terms of u and p precomputed in c (one RK4 stage)."
             if body.angles:
                 names = ", ".join(model.state_names[i] for i in body.angles)
-                doc = doc[:-1] + f" and sc = {{sin, cos}} of {names} at x."
+                doc = doc[:-1] + f" and sc = the sine and cosine of {names} there."
             helpers = [_static_stage(stage_name, doc, body.stage, target, _c_params(model, by_name("f"), extra),
                                      {"xdot": sizes["x_next"]})]  # fmt: skip
             if body.angles:
@@ -251,8 +251,8 @@ def _sincos_near(name: str, target: CTarget, literals: dict) -> dict:
         "name": name, "storage": "static ", "small": None, "shape": "sincos near", "unused": [], "loads": (), "temps": [],
         "stores": [], "cleared": [],
         "ops": f"{2 * len(sin_terms) + 2 * len(cos_terms) + 7} (or sin{suffix} and cos{suffix})",
-        "doc": (f"sc = {{sin, cos}}(a + d) from s = sin(a) and co = cos(a): for |d| <= {number(NEAR_ANGLE)}, by angle "
-                f"addition with the Taylor series of sin d (to d^{sin_terms[-1][0]}) and cos d - 1 (to "
+        "doc": (f"sc = the sine and cosine of a + d, from s = sin a and co = cos a: for |d| <= {number(NEAR_ANGLE)} by "
+                f"angle addition with the Taylor series of sin d (to d^{sin_terms[-1][0]}) and cos d - 1 (to "
                 f"d^{cos_terms[-1][0]}), whose remainder there is below a sixteenth of the unit roundoff; otherwise "
                 f"sin{suffix} and cos{suffix} of at = a + d."),
         "params": [real("s"), real("co"), real("d"), real("at"), {"const": False, "name": "sc", "size": "2"}],

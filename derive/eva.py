@@ -28,7 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from derive import codegen, functions, render
+from derive import codegen, functions, printing, render
 from derive.airframes import Airframe
 from derive.model import Model
 from derive.params import NARROWED_BY_SECTION, OPTION_SECTIONS, PARAMS, option_parameters, parameter
@@ -202,11 +202,13 @@ def _called(model: Model, precision: str, airframe: Airframe | None) -> list[fun
 
 
 def _helpers(model: Model, precision: str, airframe: Airframe | None) -> int:
-    """The functions the stepping ones call beside those the driver calls: rk4's stage (double; f in
-    float), and the step Jacobians' chain rule and its stage (static functions, derive/codegen.py)."""
+    """The functions the stepping ones call beside those the driver calls: rk4's stage and, for a
+    model with angles, its sin/cos helper (EVA reads the files without ``__OPTIMIZE_SIZE__``), and
+    the step Jacobians' chain rule and its stage (static functions, derive/codegen.py)."""
     if airframe is None:
         return 0
-    return sum(1 if fn.step else 2 if "x_next" in fn.outputs else 0 for fn in _called(model, precision, airframe))
+    rk4 = 1 + bool(printing.step_angles(model))
+    return sum(rk4 if fn.step else 2 if "x_next" in fn.outputs else 0 for fn in _called(model, precision, airframe))
 
 
 def _narrowed(
