@@ -39,7 +39,8 @@ class CTarget:
 
     ``hoist_step``: the RK4 step computes the terms of u and p once, outside its four stages, and
     the sines and cosines of the angles once, at x, carrying them to the other stage points by
-    angle addition (:data:`NEAR_ANGLE`); measured faster on hosts. ``small_step`` and
+    angle addition (:data:`NEAR_ANGLE`), with the stage updates written out entry by entry (gcc
+    keeps the loops at -O2, and the arrays in memory); measured faster on hosts. ``small_step`` and
     ``zero_fill_loop`` apply when the file is compiled for size (``__OPTIMIZE_SIZE__``, which gcc
     and clang define at -Os and -Oz), and keep table6_plus's float f + jacobians + rk4 under 2 KiB
     on a Cortex-M4F at -Os: the step calls f four times instead, and arrays with more than
@@ -192,6 +193,7 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
             step["angles"] = [{"state": i, "k": 2 * k} for k, i in enumerate(body.angles)]
             step["near"] = near_name
             step["n_sc"] = 2 * len(body.angles)
+            step["unrolled"], step["n"] = True, model.nx
             small = _rk4_context(model, target, f"{fname}_f", "", printed.literals) if target.small_step else None
             out.append({**entry, "shape": "hoisted step", **_c_body(body.invariants, target.ctype, {}, False),
                         "n_invariants": body.n_invariants, "rk4": step, "small": small})  # fmt: skip
@@ -295,7 +297,7 @@ def _rk4_context(model: Model, target: CTarget, stage: str, extra: str, literals
     suffix = "f" if target.precision == "float" else ""
     return {
         "ctype": target.ctype, "nx": f"{model.name.upper()}_NX", "stage": stage, "extra": extra,
-        "lit": literals, "quaternion": list(model.unit_quaternion), "angles": [],
+        "lit": literals, "quaternion": list(model.unit_quaternion), "angles": [], "unrolled": False,
         "sqrt": f"sqrt{suffix}", "sin": f"sin{suffix}", "cos": f"cos{suffix}",
     }  # fmt: skip
 

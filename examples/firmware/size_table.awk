@@ -6,7 +6,11 @@ BEGIN {
     printf "%-36s %12s %13s\n", "function (float, Cortex-M4F)", "code (bytes)", "stack (bytes)"
 }
 FILENAME == "-" {
-    if (NF == 4 && ($3 == "T" || $3 == "t")) code[$4] = $2 + 0
+    if (NF == 4 && ($3 == "T" || $3 == "t")) {
+        name = $4
+        sub(/\.[0-9]+$/, "", name)  # a compiler clone: nm "f.constprop.0", -fstack-usage "f.constprop"
+        code[name] += $2 + 0
+    }
     next
 }
 FNR == 1 {
@@ -27,7 +31,8 @@ FNR == 1 {
 END {
     total()
     print "\nstack: each function's own frame (gcc -fstack-usage). Add the callees' frames: <model>_f32_rk4"
-    print "calls <model>_f32_f; f and the Jacobians call sinf/cosf (newlib) unless the model has no trigonometry."
+    print "calls its stage (at -Os: <model>_f32_f) unless gcc inlined it; the functions call sinf/cosf"
+    print "(newlib) unless the model has no trigonometry. A name with a suffix (.constprop) is a copy gcc made."
 }
 function total() {
     printf "%-36s %12d\n", model " (all)", model_code
