@@ -137,13 +137,20 @@ def _measures(per: dict[str, int], undefined: set[str], linked: dict) -> dict:
     }
 
 
+def _code_of(table: dict[str, int], prefix: str, name: str) -> int:
+    """Code bytes of our function ``name`` and of what gcc kept of the static helpers only it calls
+    (rk4's ``_stage`` and ``_sincos``, inlined or kept as copies such as ``.constprop.0``)."""
+    own = re.compile(rf"{re.escape(prefix + name)}(_stage|_sincos)?(\.\w+)*")
+    return sum(size for symbol, size in table.items() if own.fullmatch(symbol))
+
+
 def _ours(model: Model, out: Path, level: str) -> dict:
     source = ROOT / "generated" / "c" / f"{model.name}_f32.c"
     inc = [f"-I{ROOT / 'generated' / 'c'}"]
     obj = out / f"ours_{model.name}_f32.o"
     _run([CC, *_flags(level), *_SECTIONS, "-std=c99", *inc, "-c", str(source), "-o", str(obj)])
     table = {name: size for name, kind, size in _symbols(obj) if kind in "tT"}
-    per = {fn.name: table[f"{model.name}_f32_{fn.name}"] for fn in BENCHED}
+    per = {fn.name: _code_of(table, f"{model.name}_f32_", fn.name) for fn in BENCHED}
     target = [by_name(k) for k in TARGET]
     calls = " ".join(f"{model.name}_f32_{fn.name}({', '.join(fn.inputs + fn.outputs)});" for fn in target)
     entry = f'#include "{model.name}.h"\n{_arrays(model, target)}\nvoid bench_entry(void);\nvoid bench_entry(void) {{ {calls} }}\n'
@@ -205,8 +212,9 @@ def _calls(ci: Path) -> dict[str, set[str]]:
     edges: dict[str, set[str]] = {}
     for line in ci.read_text(encoding="utf-8").splitlines():
         m = re.match(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', line)
-        if m:
-            edges.setdefault(m.group(1), set()).add(m.group(2))
+        if m:  # names as the .su file has them: no "file:" prefix, a clone without its number
+            caller, callee = (re.sub(r"\.\d+$", "", n.rsplit(":", 1)[-1]) for n in m.groups())
+            edges.setdefault(caller, set()).add(callee)
     return edges
 
 
@@ -230,7 +238,7 @@ def own_sizes(model: Model, functions: tuple[Function, ...], level: str, out: Pa
     for fn in functions:
         name = f"{model.name}_f32_{fn.name}"
         result[fn.name] = {
-            "bytes": code[name],
+            "bytes": _code_of(code, f"{model.name}_f32_", fn.name),
             "frame": frames[name][0],
             "qualifier": frames[name][1],
             "stack": depth(name),

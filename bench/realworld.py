@@ -23,9 +23,8 @@ from bench import cbench, mcu
 from bench.sources import Impl, benched, trig_calls
 from derive.airframes import builtin_airframe
 from derive.catalog import REAL_WORLD, build, default_airframe
-from derive.codegen import C_TARGETS
+from derive.codegen import C_TARGETS, c_ops
 from derive.functions import for_target
-from derive.printing import print_c
 
 __all__ = ["LEVELS", "MODELS", "benchmark"]
 
@@ -69,10 +68,7 @@ def benchmark(name: str, out: Path, repeats: int, batch_ms: float, seed: int) ->
         "options": list(REAL_WORLD[name][1]),
         "functions": [fn.name for fn in functions],
         "timed": [fn.name for fn in timed],
-        "ops": {
-            t.precision: print_c(model, for_target(t.target, model=model), t.precision, t.hoist_step).ops
-            for t in C_TARGETS
-        },
+        "ops": {t.precision: c_ops(model, t) for t in C_TARGETS},
         "timings": {"/".join(k[1:]): v for k, v in timings.items()},
         "errors": errors,
         "mcu": {level: mcu.own_sizes(model, functions, level, out / "mcu" / name) for level in LEVELS},

@@ -255,7 +255,7 @@ def _mcu(name: str, m: dict, functions: list[str]) -> dict:
 
 def _stack(entry: dict, functions: list[str]) -> str:
     """Stack bytes of one function: its depth, with its own frame and the callees where it calls
-    another of the model's ``functions`` (the float rk4 calls f)."""
+    another of the model's ``functions`` (at -Os the float rk4 calls f)."""
     ours = [c for c in entry["calls"] if c in functions]
     shown = f"{entry['stack']} ({entry['frame']} + {', '.join(ours)})" if ours else str(entry["stack"])
     return shown + ("" if entry["qualifier"] == "static" else f" ({entry['qualifier']})")

@@ -43,10 +43,8 @@ from bench.cbench import CHECK_ROWS, TABLE_ROWS
 from bench.sources import BENCHED
 from derive import casadi_backend as cb
 from derive.airframes import builtin_airframe
-from derive.codegen import C_TARGETS
-from derive.functions import for_target
+from derive.codegen import C_TARGETS, c_ops
 from derive.physics import build_model
-from derive.printing import print_c
 from derive.reference import DT, assert_close, reference
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -128,12 +126,9 @@ def _bench_python(command: str, args: argparse.Namespace, models: list[str]) -> 
 
 
 def our_ops(model_name: str) -> dict[str, dict[str, str]]:
-    """Our op counts per precision, from the printer: the text of each generated function's comment."""
+    """Our op counts per precision: the text of each generated function's comment."""
     model = build_model(model_name)
-    return {
-        t.precision: print_c(model, for_target(t.target, model=model), t.precision, t.hoist_step).ops
-        for t in C_TARGETS
-    }
+    return {t.precision: c_ops(model, t) for t in C_TARGETS}
 
 
 def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Path, level: str = "-O2") -> dict:

@@ -30,7 +30,7 @@ from derive.printing import (
     python_entry,
 )  # fmt: skip
 
-__all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_outputs", "c_rk4_statements", "python_outputs"]
+__all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_ops", "c_outputs", "c_rk4_statements", "python_outputs"]
 
 
 @dataclass(frozen=True)
@@ -184,10 +184,15 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
                 doc = doc[:-1] + f" and sc = the sine and cosine of {names} there."
             helpers = [_static_stage(stage_name, doc, body.stage, target, _c_params(model, by_name("f"), extra),
                                      {"xdot": sizes["x_next"]})]  # fmt: skip
+            ops = printed.ops[fn.name]
             if body.angles:
                 helpers.append(_sincos_near(near_name, target, printed.literals))
+                ops += f" + {3 * len(body.angles)} x {_sincos_ops(target.precision)} for the angles at the other stage points"
+            if target.small_step:
+                ops += f"; at -Os: 4 x f ({4 * int(printed.ops['f'])}) + {8 * model.nx} for the stages"
             speed_only = "!defined(__OPTIMIZE_SIZE__)" if target.small_step else ""
-            # inline: measured faster at -O2, where gcc calls both otherwise (MISRA C rule 8.10: static)
+            # inline: measured faster at -O2 (gcc inlines table6_plus's stage and helper, and keeps one
+            # copy of a larger stage such as quat_x's); MISRA C rule 8.10: an inline function is static
             out += [{**helper, "storage": "static inline ", "only_if": speed_only} for helper in helpers]
             step = _rk4_context(model, target, stage_name, "c, ", printed.literals)
             step["angles"] = [{"state": i, "k": 2 * k} for k, i in enumerate(body.angles)]
@@ -195,7 +200,7 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
             step["n_sc"] = 2 * len(body.angles)
             step["unrolled"], step["n"] = True, model.nx
             small = _rk4_context(model, target, f"{fname}_f", "", printed.literals) if target.small_step else None
-            out.append({**entry, "shape": "hoisted step", **_c_body(body.invariants, target.ctype, {}, False),
+            out.append({**entry, "ops": ops, "shape": "hoisted step", **_c_body(body.invariants, target.ctype, {}, False),
                         "n_invariants": body.n_invariants, "rk4": step, "small": small})  # fmt: skip
         elif isinstance(body, PrintedChain):
             stage_name = f"{fname}_{fn.name}_stage"
@@ -223,8 +228,9 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
 
 def _series(precision: str, first: int) -> list[tuple[int, float]]:
     """(degree, coefficient) of the Taylor series of sin d (``first`` 3, the terms after d) or
-    cos d - 1 (``first`` 2), to the last degree whose next term is below a sixteenth of the unit
-    roundoff at |d| = NEAR_ANGLE (the series alternate, so the next term bounds the remainder)."""
+    cos d - 1 (``first`` 2), up to the first degree whose next term is below a sixteenth of the
+    unit roundoff at |d| = NEAR_ANGLE (the series alternate with falling terms there, so the next
+    term bounds the remainder)."""
     terms, n = [], first
     while True:
         terms.append((n, (-1) ** (n // 2) / math.factorial(n)))
@@ -241,6 +247,12 @@ def _horner(coefficients: list[str], x: str) -> str:
     return text
 
 
+def _sincos_ops(precision: str) -> int:
+    """The operations of the sin/cos helper's series branch: d2; sin d, 2 per term after d and the
+    product with d; cos d - 1, 2 per term but one; 8 for the two angle additions."""
+    return 2 * len(_series(precision, 3)) + 2 * len(_series(precision, 2)) + 9
+
+
 def _sincos_near(name: str, target: CTarget, literals: dict) -> dict:
     """The step's static helper: sin and cos of a + d from those of a (see :data:`NEAR_ANGLE`)."""
     number = lambda v: print_c_number(v, target.precision)
@@ -252,7 +264,7 @@ def _sincos_near(name: str, target: CTarget, literals: dict) -> dict:
     return {
         "name": name, "storage": "static ", "small": None, "shape": "sincos near", "unused": [], "loads": (), "temps": [],
         "stores": [], "cleared": [],
-        "ops": f"{2 * len(sin_terms) + 2 * len(cos_terms) + 7} (or sin{suffix} and cos{suffix})",
+        "ops": f"{_sincos_ops(target.precision)} (or sin{suffix} and cos{suffix})",
         "doc": (f"sc = the sine and cosine of a + d, from s = sin a and co = cos a: for |d| <= {number(NEAR_ANGLE)} by "
                 f"angle addition with the Taylor series of sin d (to d^{sin_terms[-1][0]}) and cos d - 1 (to "
                 f"d^{cos_terms[-1][0]}), whose remainder there is below a sixteenth of the unit roundoff; otherwise "
@@ -302,9 +314,17 @@ def _rk4_context(model: Model, target: CTarget, stage: str, extra: str, literals
     }  # fmt: skip
 
 
+def c_ops(model: Model, target: CTarget) -> dict[str, str]:
+    """The operation counts of the public functions of one C file, as their comments give them."""
+    printed = print_c(model, for_target(target.target, model=model), target.precision, target.hoist_step)
+    prefix = f"{model.name}{target.suffix}_"
+    return {fn["name"].removeprefix(prefix): fn["ops"] for fn in _c_functions(model, target, printed) if not fn["storage"]}
+
+
 def c_rk4_statements(model: Model, precision: str, stage: str) -> str:
-    """The statements of one RK4 step around the C function ``stage(state, u, p, out)``, as the
-    generated ``rk4`` writes them (the benchmark composes other tools' RK4 with it)."""
+    """The statements of one RK4 step around the C function ``stage(state, u, p, out)`` (four calls,
+    the stage updates in loops), as the float ``rk4`` writes them at -Os; the benchmark composes
+    other tools' RK4 with it."""
     target = next(t for t in C_TARGETS if t.precision == precision)
     return render.render_macro("c/macros.j2", "rk4_steps", _rk4_context(model, target, stage, ""))
 

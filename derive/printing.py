@@ -144,18 +144,20 @@ def kernel(model: Model, fn: Function) -> Kernel:
 
 @cache
 def step_angles(model: Model) -> tuple[int, ...]:
-    """The states whose sine and cosine f takes (the Euler angles; none for a quaternion model), in
-    state order: a stage of a shared-trigonometry step reads them from ``sc``."""
-    found = {a.args[0] for e in model.rhs for a in e.atoms(sp.sin, sp.cos)}
+    """The states whose sine or cosine (of the state itself) the RK4 stage takes: the Euler angles;
+    none for a quaternion model. In state order: a stage of a shared-trigonometry step reads them
+    from ``sc``. Trigonometry of anything else (sin(2 phi), tan) stays in the stage."""
+    found = {a.args[0] for e in rk4_hoisting(model)[2] for a in e.atoms(sp.sin, sp.cos)}
     return tuple(i for i, s in enumerate(model.x) if s in found)
 
 
 def _angle_symbols(model: Model) -> dict[sp.Expr, sp.Symbol]:
-    """sin(x_i) and cos(x_i) of every :func:`step_angles` state -> the symbol a stage reads instead."""
+    """sin(x_i) and cos(x_i) of every :func:`step_angles` state -> the symbol a stage reads instead,
+    named ``sin(phi)`` (no model quantity can have that name; its C local is ``sin_phi``)."""
     out = {}
     for i in step_angles(model):
         x = model.x[i]
-        out[sp.sin(x)], out[sp.cos(x)] = sp.Symbol(f"sin_{x.name}", real=True), sp.Symbol(f"cos_{x.name}", real=True)
+        out[sp.sin(x)], out[sp.cos(x)] = sp.Symbol(f"sin({x.name})", real=True), sp.Symbol(f"cos({x.name})", real=True)
     return out
 
 
@@ -465,14 +467,14 @@ def _print_file(
             symbols = rk4_hoisting(model)[0]
             invariants, stage = _step_kernels(model, shared_trig)
             angles = step_angles(model) if shared_trig else ()
-            trig = {s: (s.name, "sc", k) for k, s in enumerate(_angle_symbols(model).values())} if shared_trig else {}
+            trig = {s: (s.name.replace("(", "_").rstrip(")"), "sc", k) for k, s in enumerate(_angle_symbols(model).values())} if shared_trig else {}
             staged = {**names, **trig}
             hoisted = make_printer({**{s: n[0] for s, n in staged.items()}, **{c: invariant(i) for i, c in enumerate(symbols)}})
             step = PrintedStep(
                 _printed(model, invariants, printer, names), _printed(model, stage, hoisted, staged), len(symbols), angles
             )  # fmt: skip
             bodies[fn.name] = step
-            shared = f" + sin/cos of {len(angles)} angles once, then by angle addition" if angles else ""
+            shared = f" + sin/cos of {len(angles)} angles once" if angles else ""
             ops[fn.name] = f"{step.invariants.ops} once + 4 x {step.stage.ops} + {stages}{shared}"
         else:
             f_ops = kernel(model, by_name("f")).ops

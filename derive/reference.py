@@ -30,6 +30,7 @@ __all__ = [
     "magnitude",
     "random_points",
     "random_steps",
+    "rate_indices",
     "reference",
     "relative_error",
     "special_points",
@@ -258,7 +259,7 @@ def random_points(
         x[model.index("theta")] = rng.uniform(-1.5, 1.5, n)
         x[model.index("psi")] = rng.uniform(-np.pi, np.pi, n)
     x[model.indices("X_dot", "Y_dot", "Z_dot")] = rng.normal(0, 5, (3, n))
-    x[_rate_indices(model)] = rng.normal(0, 3, (3, n))
+    x[rate_indices(model)] = rng.normal(0, 3, (3, n))
     u = rng.uniform(*rotor_speeds, (model.nu, n))
     p = np.asarray(nominal, dtype=float)[:, None] * rng.uniform(*param_scale, (model.npar, n))
     # Beyond the base layout (the draws above keep the base models' points as they were):
@@ -300,7 +301,7 @@ def random_steps(n: int, seed: int, low: float = 1e-4, high: float = 0.05) -> np
     return np.random.default_rng(seed).uniform(low, high, (1, n))
 
 
-def _rate_indices(model: Model) -> list[int]:
+def rate_indices(model: Model) -> list[int]:
     """The angular-rate states: body rates p, q, r, or the Euler-angle rates standing in for them."""
     return model.indices(*model.rate_names)
 
@@ -330,7 +331,7 @@ def special_points(
         big[list(model.unit_quaternion)] = [0.0, 1.0, 0.0, 0.0]  # upside down
     else:
         big[model.indices("phi", "theta", "psi")] = [3.1, 1.55 if model.euler_singular else 1.2, -3.1]
-    big[_rate_indices(model)] = [20.0, -15.0, 8.0]
+    big[rate_indices(model)] = [20.0, -15.0, 8.0]
     big_u = np.full(model.nu, 700.0)
     big_u[wind] = [12.0, -8.0, 3.0][: len(wind)]
     big_u[throttles] = 1.0
@@ -338,7 +339,7 @@ def special_points(
     if model.euler_singular:
         singular = level.copy()
         singular[model.index("theta")] = np.pi / 2
-        singular[_rate_indices(model)] = [0.3, 0.2, 0.1]
+        singular[rate_indices(model)] = [0.3, 0.2, 0.1]
         points.append(("theta = 90 degrees", singular, hover_u, p))
     return points
 

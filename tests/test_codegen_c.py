@@ -85,6 +85,51 @@ def test_the_size_build_computes_what_the_speed_build_computes(tmp_path, librari
     assert compared == sum(map(len, branched.values()))
 
 
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_the_steps_sin_cos_helper_is_within_two_ulp_of_the_exact_values(tmp_path, precision):
+    """rk4's helper (``table6_plus[_f32]_rk4_sincos``, static inline, exported here by a test file
+    that includes the generated C) gives sin and cos of a + d from sin a and cos a rounded to the
+    precision: by the series within NEAR_ANGLE, by sin and cos of at = a + d beyond. Against
+    mpmath at 100 bits, over 41 angles in [-pi, pi] and 101 increments in [-NEAR_ANGLE, NEAR_ANGLE]
+    plus 8 beyond, every value is within 2 ulp of 1 of the exact one (a series short by one term is
+    off by 6e-15 at 0.25 in double, 27 ulp); a NaN or infinite d gives NaN."""
+    import ctypes
+    import math
+
+    import mpmath
+
+    from derive.codegen import NEAR_ANGLE
+
+    cc = require_tool("gcc", "gcc")
+    suffix, dtype, real, _ = PRECISIONS[precision]
+    probe = tmp_path / "probe.c"
+    signature = f"void probe({precision} s, {precision} co, {precision} d, {precision} at, {precision} sc[2])"
+    probe.write_text(f'#include "table6_plus{suffix}.c"\n{signature};\n'
+                     f"{signature} {{ table6_plus{suffix}_rk4_sincos(s, co, d, at, sc); }}\n", encoding="utf-8")  # fmt: skip
+    library = tmp_path / "libprobe.so"
+    subprocess.run([cc, *STRICT, "-O2", "-fPIC", "-shared", f"-I{GENERATED}", str(probe), "-o", str(library), "-lm"],
+                   check=True, capture_output=True, text=True)  # fmt: skip
+    call = ctypes.CDLL(str(library)).probe
+    call.argtypes = [real] * 4 + [ctypes.POINTER(real)]
+    out = (real * 2)()
+    mpmath.mp.prec = 100
+    ulp = float(np.spacing(dtype(1.0)))
+    increments = [*np.linspace(-NEAR_ANGLE, NEAR_ANGLE, 101), -3.0, -1.0, -0.3, -0.2501, 0.2501, 0.3, 1.0, 3.0]
+    worst = 0.0
+    for a in (float(dtype(v)) for v in np.linspace(-math.pi, math.pi, 41)):
+        s, co = float(dtype(math.sin(a))), float(dtype(math.cos(a)))
+        for d in (float(dtype(v)) for v in increments):
+            at = float(dtype(a) + dtype(d))
+            call(s, co, d, at, out)
+            exact = (mpmath.mpf(a) + mpmath.mpf(d)) if abs(d) <= NEAR_ANGLE else mpmath.mpf(at)
+            for got, value in zip(out, (mpmath.sin(exact), mpmath.cos(exact))):
+                worst = max(worst, abs(got - float(value)) / ulp)
+    assert worst <= 2.0, f"{worst:.2f} ulp"
+    for d in (math.nan, math.inf, -math.inf):
+        call(0.5, math.sqrt(0.75), d, d, out)
+        assert math.isnan(out[0]) and math.isnan(out[1]), d
+
+
 #: Custom models (``generate --options``) whose h reads no u: without wind, the mocap and rpm outputs
 #: see states only, and so does the IMU once the rotor speeds are states (lag). rigid_x + imu (the
 #: accelerometer reads the thrust of u) is the control case. Before (void)u these failed -Wextra.

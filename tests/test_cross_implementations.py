@@ -20,7 +20,15 @@ from derive.catalog import ALL_MODELS, build
 from derive.codegen import NEAR_ANGLE
 from derive.functions import by_name, for_target
 from derive.printing import step_angles
-from derive.reference import DT, inputs_of, random_points, reference, relative_error, special_points
+from derive.reference import (
+    DT,
+    inputs_of,
+    random_points,
+    rate_indices,
+    reference,
+    relative_error,
+    special_points,
+)
 
 N = 1000
 #: Two seeded samples of N points per model: the seeds the separate C and cross-implementation tests
@@ -225,14 +233,12 @@ def test_the_steps_shared_trigonometry_holds_on_both_sides_of_its_bound(name, pr
     cross-implementation tolerance at each."""
     model = build(name)
     ref, tol, dtype = reference(model), PRECISIONS[precision][3], PRECISIONS[precision][1]
-    x = special_points(model, nominal(model), HOVER)[0][1].copy()
+    _, x, u, p = special_points(model, nominal(model), HOVER)[0]  # hover: no wind
     angles = list(step_angles(model))
-    x[angles] = [0.7, 0.4, -2.0]
-    x[[model.state_names.index(n) for n in ("X_dot", "Y_dot", "Z_dot")]] = [3.0, -2.0, 1.0]
-    rates = [i for i, q in enumerate(model.states) if q.unit == "rad/s" and i not in angles][:3]
-    x[rates] = [20.0, -15.0, 8.0]
-    u = np.full(model.nu, HOVER * 1.1)
-    p = nominal(model)
+    x, u = x.copy(), u * 1.1
+    x[angles] = np.resize([0.7, 0.4, -2.0], len(angles))
+    x[model.indices("X_dot", "Y_dot", "Z_dot")] = [3.0, -2.0, 1.0]
+    x[rate_indices(model)] = [20.0, -15.0, 8.0]
     x, u, p = (np.asarray(v, dtype=dtype).astype(float) for v in (x, u, p))
     inside = outside = 0
     for dt in np.geomspace(1e-3, 0.2, 80):

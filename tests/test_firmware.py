@@ -245,7 +245,7 @@ def test_firmware_size_lists_code_and_stack_of_every_function(build):
     table = _make("firmware-size", f"FIRMWARE_BUILD={build}").stdout
     rows = {}
     for line in table.splitlines():
-        if match := re.fullmatch(r"(\w+)\s+(\d+)\s+(\d+) (static|dynamic|bounded)\S*", line):
+        if match := re.fullmatch(r"([\w.]+)\s+(\d+)\s+(\d+) (static|dynamic|bounded)\S*", line):
             rows[match[1]] = (int(match[2]), int(match[3]))
     # every declared function, and the two static functions of the step's Jacobians: the chain rule
     # (rk4_jacobians and rk4_and_jacobians call it) and its stage (f and J at a point)
