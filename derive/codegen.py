@@ -262,7 +262,7 @@ def _sincos_near(name: str, target: CTarget, literals: dict) -> dict:
     suffix = "f" if target.precision == "float" else ""
     real = lambda n: {"const": False, "name": n, "size": ""}
     return {
-        "name": name, "storage": "static ", "small": None, "shape": "sincos near", "unused": [], "loads": (), "temps": [],
+        "name": name, "storage": "static inline ", "small": None, "shape": "sincos near", "unused": [], "loads": (), "temps": [],
         "stores": [], "cleared": [],
         "ops": f"{_sincos_ops(target.precision)} (or sin{suffix} and cos{suffix})",
         "doc": (f"sc = the sine and cosine of a + d, from s = sin a and co = cos a: for |d| <= {number(NEAR_ANGLE)} by "

@@ -467,7 +467,8 @@ def _print_file(
             symbols = rk4_hoisting(model)[0]
             invariants, stage = _step_kernels(model, shared_trig)
             angles = step_angles(model) if shared_trig else ()
-            trig = {s: (s.name.replace("(", "_").rstrip(")"), "sc", k) for k, s in enumerate(_angle_symbols(model).values())} if shared_trig else {}
+            trig = {s: (f"{e.func.__name__}_{e.args[0].name}", "sc", k)
+                    for k, (e, s) in enumerate(_angle_symbols(model).items())} if shared_trig else {}  # fmt: skip
             staged = {**names, **trig}
             hoisted = make_printer({**{s: n[0] for s, n in staged.items()}, **{c: invariant(i) for i, c in enumerate(symbols)}})
             step = PrintedStep(
