@@ -255,6 +255,21 @@ def dc_motor_torque_balance(current: sp.Expr, speed: sp.Expr) -> sp.Expr:
     return (symbol("Kt") * current - symbol("d") * speed**2 - symbol("b_m") * speed) / symbol("Jr")
 
 
+def _quasi_static_supply(
+    duties: list[sp.Expr], open_circuit: sp.Expr, omega: list[sp.Expr], voltage: sp.Symbol
+) -> tuple[sp.Expr, sp.Expr, list[sp.Expr]]:
+    """Terminal voltage, battery current and motor currents with L -> 0: ``i_i = (D_i V - Ke Omega_i) / R``.
+
+    The battery current I(V) = a V - c is linear in the terminal voltage ``voltage``, so
+    V = E - R_int I(V) gives V directly (solved by hand rather than with sympy.solve, whose output
+    form is not stable across runs)."""
+    quasi_static = [dc_motor_voltage_balance(d, voltage, 0, w) / symbol("R_m") for d, w in zip(duties, omega)]
+    drawn = esc_battery_current(duties, quasi_static)
+    a, c = sp.diff(drawn, voltage), -drawn.xreplace({voltage: 0})
+    supply = (open_circuit + symbol("R_int") * c) / (1 + symbol("R_int") * a)
+    return supply, drawn.xreplace({voltage: supply}), [q.xreplace({voltage: supply}) for q in quasi_static]
+
+
 def dc_motors_on_battery(model: Model, electrical_lag: bool = False) -> Model:
     """DC motors driven by ESC duty cycles ``throttle1..`` (clipped to [0, 1]) from a battery.
 
@@ -288,17 +303,14 @@ def dc_motors_on_battery(model: Model, electrical_lag: bool = False) -> Model:
         current_rates = [dc_motor_voltage_balance(d, supply, i, w) / symbol("L_m") for d, i, w in zip(duties, currents, omega)]
     else:
         coils, current_rates = (), []
-        quasi_static = [dc_motor_voltage_balance(d, voltage, 0, w) / symbol("R_m") for d, w in zip(duties, omega)]
-        # I(V) = a V - c is linear in the terminal voltage; V = E - R_int I(V) then gives V directly.
-        # (Solved by hand rather than with sympy.solve, whose output form is not stable across runs.)
-        drawn = esc_battery_current(duties, quasi_static)
-        a, c = sp.diff(drawn, voltage), -drawn.xreplace({voltage: 0})
-        open_circuit = battery_terminal_voltage(soc.symbol, 0)
-        supply = (open_circuit + symbol("R_int") * c) / (1 + symbol("R_int") * a)
-        battery_current = drawn.xreplace({voltage: supply})
-        if sp.simplify(supply - battery_terminal_voltage(soc.symbol, battery_current)) != 0:
+        # The solution checked as rational algebra, on plain symbols for the duties and the
+        # open-circuit voltage (sympy.simplify of the Piecewise form took 11 s of a 12 s build).
+        plain = [sp.Dummy(f"D{k}") for k in range(n)], sp.Dummy("E")
+        supply, battery_current, _ = _quasi_static_supply(*plain, omega, voltage)
+        if sp.cancel(supply - (plain[1] - symbol("R_int") * battery_current)) != 0:
             raise ArithmeticError("the terminal voltage does not satisfy V = E - R_int I")
-        currents = [q.xreplace({voltage: supply}) for q in quasi_static]
+        open_circuit = battery_terminal_voltage(soc.symbol, 0)
+        supply, battery_current, currents = _quasi_static_supply(duties, open_circuit, omega, voltage)
     speed_rates = [dc_motor_torque_balance(i, w) for i, w in zip(currents, omega)]
     charge_rate = -battery_current / symbol("Q_batt")
     sections = ("R_m", "L_m", "Ke", "Kt", "b_m") if electrical_lag else ("R_m", "Ke", "Kt", "b_m")
