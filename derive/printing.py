@@ -14,11 +14,13 @@ from functools import cache
 
 import sympy as sp
 from sympy.codegen.ast import float32, real
+from sympy.core.exprtools import factor_terms
 from sympy.functions.elementary.piecewise import ExprCondPair
 from sympy.printing.c import C99CodePrinter
 from sympy.printing.codeprinter import CodePrinter
 from sympy.printing.precedence import PRECEDENCE, precedence
 from sympy.printing.pycode import PythonCodePrinter
+from sympy.simplify import cse_opts
 
 from derive.chain import chain, entry, nonzeros, spell
 from derive.functions import Function, by_name
@@ -101,15 +103,29 @@ def rk4_hoisting(model: Model) -> tuple[tuple[sp.Symbol, ...], sp.ImmutableMatri
     return tuple(symbols), sp.ImmutableMatrix(values), sp.ImmutableMatrix(core)
 
 
+#: sympy.cse's "basic" optimizations, split: :func:`_prepared` applies their preprocessing
+#: (sub_pre, then factor_terms) to each expression once per process, since the same entries of f and
+#: the Jacobians reach several functions (f, jacobians, f_and_jacobians, the steps); cse then only
+#: postprocesses (sub_post). The same result as ``optimizations="basic"``, in about half the time.
+_CSE_POST = [(None, cse_opts.sub_post)]
+
+
+@cache
+def _prepared(e: sp.Expr) -> sp.Expr:
+    """One output entry as :func:`_kernel` hands it to CSE: constants as floats, then CSE's
+    basic preprocessing."""
+    return factor_terms(cse_opts.sub_pre(_numeric_constants_as_floats(e)))
+
+
 @cache
 def _kernel(model: Model, name: str, arrays: tuple[tuple[str, sp.ImmutableMatrix], ...]) -> Kernel:
     """CSE of one function's named output arrays (row-major)."""
     flat: list[tuple[str, int, sp.Expr]] = []
     for array, matrix in arrays:
         flat += [(array, k, e) for k, e in enumerate(matrix)]  # row-major
-    exprs = [_numeric_constants_as_floats(e) for _, _, e in flat]
+    exprs = [_prepared(e) for _, _, e in flat]
     temps, reduced = _inline_conditions(
-        *sp.cse(exprs, symbols=sp.numbered_symbols("t", real=True), optimizations="basic", order="canonical")
+        *sp.cse(exprs, symbols=sp.numbered_symbols("t", real=True), optimizations=_CSE_POST, order="canonical")
     )
     outputs = tuple((a, k, e) for (a, k, _), e in zip(flat, reduced))
     ops = _count_ops([e for _, e in temps] + [e for _, _, e in outputs])
