@@ -343,9 +343,12 @@ def build_library(fns: Sequence[ca.Function], stem: str, build_dir: Path, compil
     library = build_dir / f"{stem}_{digest}.so"
     if not library.exists():
         build_dir.mkdir(parents=True, exist_ok=True)
-        source = library.with_suffix(".c")
+        # The source under a name of this process too: two processes (test workers) building the
+        # same library never compile a file the other is writing.
+        source = library.with_name(f"{library.stem}.{os.getpid()}.c")
         source.write_text(code, encoding="utf-8")
         _compile(compiler, source, library)
+        os.replace(source, library.with_suffix(".c"))
     return library
 
 
