@@ -37,7 +37,8 @@ __all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_ops", "c_outputs", "c_r
 class CTarget:
     """One C precision and the decisions made for it.
 
-    ``hoist_step``: the RK4 step computes the terms of u and p once, outside its four stages, and
+    ``hoist_step``: the RK4 step computes the terms of u and p once, outside its four stages (which
+    it writes out, each in a block of its own, rather than calling a stage function), and
     the sines and cosines of the angles once, at x, carrying them to the other stage points by
     angle addition (:data:`NEAR_ANGLE`), with the stage updates written out entry by entry (gcc
     keeps the loops at -O2, and the arrays in memory); measured faster on hosts. ``small_step`` and
@@ -159,7 +160,8 @@ def _c_body(printed: Printed, ctype: str, sizes: dict[str, str], zero_fill_loop:
 
 
 def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[dict]:
-    """Every function of one C file, in declaration order (a hoisted step adds its stage first)."""
+    """Every function of one C file, in declaration order (a hoisted step with angles adds its
+    sin/cos helper first)."""
     fname = model.name + target.suffix
     out = []
     for fn in printed.functions:
@@ -175,26 +177,20 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
             out.append({**entry, "shape": "expressions", "unused": unused,
                         **_c_body(body, target.ctype, sizes, target.zero_fill_loop)})  # fmt: skip
         elif isinstance(body, PrintedStep):
-            stage_name, near_name = f"{fname}_{fn.name}_stage", f"{fname}_{fn.name}_sincos"
-            c = {"const": True, "name": "c", "size": str(body.n_invariants)}
-            extra = (c, {"const": True, "name": "sc", "size": str(2 * len(body.angles))}) if body.angles else (c,)
-            doc = "The state derivative at x with the terms of u and p precomputed in c (one RK4 stage)."
-            if body.angles:
-                names = ", ".join(model.state_names[i] for i in body.angles)
-                doc = doc[:-1] + f" and sc = the sine and cosine of {names} there."
-            helpers = [_static_stage(stage_name, doc, body.stage, target, _c_params(model, by_name("f"), extra),
-                                     {"xdot": sizes["x_next"]})]  # fmt: skip
+            near_name = f"{fname}_{fn.name}_sincos"
             ops = printed.ops[fn.name]
             if body.angles:
-                helpers.append(_sincos_near(near_name, target, printed.literals))
+                # inline: measured faster at -O2 (gcc inlines it); MISRA C rule 8.10: an inline
+                # function is static
+                speed_only = "!defined(__OPTIMIZE_SIZE__)" if target.small_step else ""
+                out.append({**_sincos_near(near_name, target, printed.literals), "only_if": speed_only})
                 ops += f" + {3 * len(body.angles)} x {_sincos_ops(target.precision)} for the angles at the other stage points"
             if target.small_step:
                 ops += f"; at -Os: 4 x f ({4 * int(printed.ops['f'])}) + {8 * model.nx} for the stages"
-            speed_only = "!defined(__OPTIMIZE_SIZE__)" if target.small_step else ""
-            # inline: measured faster at -O2 (gcc inlines table6_plus's stage and helper, and keeps one
-            # copy of a larger stage such as quat_x's); MISRA C rule 8.10: an inline function is static
-            out += [{**helper, "storage": "static inline ", "only_if": speed_only} for helper in helpers]
-            step = _rk4_context(model, target, stage_name, "c, ", printed.literals)
+            # The four stages written out in rk4, each in a block of its own: gcc at -O2 does not
+            # inline a stage function as large as quat_x's (4 calls left; measured slower).
+            step = _rk4_context(model, target, "", "", printed.literals)
+            step["inline"] = {**_c_body(body.stage, target.ctype, {}, False), "unused": []}
             step["angles"] = [{"state": i, "k": 2 * k} for k, i in enumerate(body.angles)]
             step["near"] = near_name
             step["n_sc"] = 2 * len(body.angles)
@@ -309,7 +305,7 @@ def _rk4_context(model: Model, target: CTarget, stage: str, extra: str, literals
     suffix = "f" if target.precision == "float" else ""
     return {
         "ctype": target.ctype, "nx": f"{model.name.upper()}_NX", "stage": stage, "extra": extra,
-        "lit": literals, "quaternion": list(model.unit_quaternion), "angles": [], "unrolled": False,
+        "lit": literals, "quaternion": list(model.unit_quaternion), "angles": [], "unrolled": False, "inline": None,
         "sqrt": f"sqrt{suffix}", "sin": f"sin{suffix}", "cos": f"cos{suffix}",
     }  # fmt: skip
 

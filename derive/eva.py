@@ -202,12 +202,12 @@ def _called(model: Model, precision: str, airframe: Airframe | None) -> list[fun
 
 
 def _helpers(model: Model, precision: str, airframe: Airframe | None) -> int:
-    """The functions the stepping ones call beside those the driver calls: rk4's stage and, for a
-    model with angles, its sin/cos helper (EVA reads the files without ``__OPTIMIZE_SIZE__``), and
-    the step Jacobians' chain rule and its stage (static functions, derive/codegen.py)."""
+    """The functions the stepping ones call beside those the driver calls: for a model with angles,
+    rk4's sin/cos helper (EVA reads the files without ``__OPTIMIZE_SIZE__``; rk4 writes its stages
+    out), and the step Jacobians' chain rule and its stage (static functions, derive/codegen.py)."""
     if airframe is None:
         return 0
-    rk4 = 1 + bool(printing.step_angles(model))
+    rk4 = int(bool(printing.step_angles(model)))
     return sum(rk4 if fn.step else 2 if "x_next" in fn.outputs else 0 for fn in _called(model, precision, airframe))
 
 
@@ -315,8 +315,8 @@ class Analysis:
 
 
 def _function_at(source: str) -> Callable[[int], str]:
-    """Line number -> the function of ``source`` it is in (a static stage, and the step's sin/cos
-    helper, belong to their step)."""
+    """Line number -> the function of ``source`` it is in (the step Jacobians' static stage, and the
+    step's sin/cos helper, belong to their step)."""
     starts = [(source.count("\n", 0, m.start()) + 1, m.group(1)) for m in _DEFINITION.finditer(source)]
 
     def at(line: int) -> str:

@@ -503,7 +503,7 @@ def _print_file(
 
 def print_c(model: Model, functions: tuple[Function, ...], precision: str, hoist_step: bool) -> PrintedFile:
     """A C file's functions printed in ``precision`` (``double`` or ``float``); ``hoist_step``
-    splits the RK4 step into the terms of u and p and a stage function."""
+    splits the RK4 step into the terms of u and p and a stage (which the C step writes out four times)."""
     return _print_file(model, functions, lambda names: _CPrinter(names, precision), hoist_step, shared_trig=True)
 
 

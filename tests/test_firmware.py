@@ -255,10 +255,10 @@ def test_firmware_size_lists_code_and_stack_of_every_function(build):
         for fn in functions.for_target("c_float", model=catalog.build(model))
         for name in ((fn.name, "rk4_chain", f"{fn.name}_stage") if "x_next" in fn.outputs and fn.step_jacobians else (fn.name,))
     ]
-    # and rk4's static inline stage where gcc keeps a copy of it (table6_plus: inlined; quat_x:
-    # ".constprop", specialised for the arguments rk4 passes)
+    # and rk4's static inline sin/cos helper where gcc keeps a copy of it (as ".constprop",
+    # specialised for the arguments rk4 passes); rk4 writes its stages out
     kept = [n for n in rows if n not in expected]
-    assert all(re.fullmatch(r"\w+_f32_rk4_(stage|sincos)(\.\w+)?", n) for n in kept), kept
+    assert all(re.fullmatch(r"\w+_f32_rk4_sincos(\.\w+)?", n) for n in kept), kept
     for name in expected + kept:
         code, stack = rows[name]
         assert code > 0 and 0 <= stack < _stack_bound(name), (name, code, stack)

@@ -31,7 +31,7 @@ FNR == 1 {
 END {
     total()
     print "\nstack: each function's own frame (gcc -fstack-usage). Add the callees' frames: <model>_f32_rk4"
-    print "calls its stage (at -Os: <model>_f32_f) unless gcc inlined it; the functions call sinf/cosf"
+    print "calls <model>_f32_f at -Os (it writes its four stages out otherwise); the functions call sinf/cosf"
     print "(newlib) unless the model has no trigonometry. A name with a suffix (.constprop) is a copy gcc made."
 }
 function total() {
