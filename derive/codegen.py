@@ -140,11 +140,11 @@ def _c_size(model: Model, array: Array) -> str:
     return " * ".join(f"{prefix}_{s}" if isinstance(s, str) else str(s) for s in array.shape)
 
 
-def _c_params(model: Model, fn: Function, extra: tuple[dict, ...] = ()) -> list[dict]:
-    """The parameters of a C function: inputs (const), ``extra`` (the stage's c), outputs."""
+def _c_params(model: Model, fn: Function) -> list[dict]:
+    """The parameters of a C function: inputs (const), then outputs."""
     ins = [{"const": bool(a.shape), "name": a.name, "size": _c_size(model, a)} for a in fn.input_arrays()]
     outs = [{"const": False, "name": a.name, "size": _c_size(model, a)} for a in fn.output_arrays()]
-    return ins + list(extra) + outs
+    return ins + outs
 
 
 def _c_body(printed: Printed, ctype: str, sizes: dict[str, str], zero_fill_loop: bool) -> dict:
@@ -180,7 +180,7 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
             near_name = f"{fname}_{fn.name}_sincos"
             ops = printed.ops[fn.name]
             if body.angles:
-                # inline: measured faster at -O2 (gcc inlines it); MISRA C rule 8.10: an inline
+                # inline: measured faster at -O2 (gcc inlines it, or keeps a copy); MISRA C rule 8.10: an inline
                 # function is static
                 speed_only = "!defined(__OPTIMIZE_SIZE__)" if target.small_step else ""
                 out.append({**_sincos_near(near_name, target, printed.literals), "only_if": speed_only})
@@ -189,13 +189,13 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
                 ops += f"; at -Os: 4 x f ({4 * int(printed.ops['f'])}) + {8 * model.nx} for the stages"
             # The four stages written out in rk4, each in a block of its own: gcc at -O2 does not
             # inline a stage function as large as quat_x's (4 calls left; measured slower).
-            step = _rk4_context(model, target, "", "", printed.literals)
+            step = _rk4_context(model, target, "", printed.literals)
             step["inline"] = {**_c_body(body.stage, target.ctype, {}, False), "unused": []}
             step["angles"] = [{"state": i, "k": 2 * k} for k, i in enumerate(body.angles)]
             step["near"] = near_name
             step["n_sc"] = 2 * len(body.angles)
             step["unrolled"], step["n"] = True, model.nx
-            small = _rk4_context(model, target, f"{fname}_f", "", printed.literals) if target.small_step else None
+            small = _rk4_context(model, target, f"{fname}_f", printed.literals) if target.small_step else None
             out.append({**entry, "ops": ops, "shape": "hoisted step", **_c_body(body.invariants, target.ctype, {}, False),
                         "n_invariants": body.n_invariants, "rk4": step, "small": small})  # fmt: skip
         elif isinstance(body, PrintedChain):
@@ -217,7 +217,7 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
             out.append({**entry, "shape": "step jacobians, from the chain", "chain_name": _chain_name(fname), "x_next": "",
                         "nx": f"{model.name.upper()}_NX"})  # fmt: skip
         else:
-            rk4 = _rk4_context(model, target, f"{fname}_f", "", printed.literals)
+            rk4 = _rk4_context(model, target, f"{fname}_f", printed.literals)
             out.append({**entry, "shape": "step", "rk4": rk4})
     return out
 
@@ -291,20 +291,21 @@ def _chain_context(model: Model, target: CTarget, stage: str, body: PrintedChain
     a loop first): the quaternion's projection reads whole rows, and a static analyser does not
     unroll a loop over NX x NX entries."""
     return {
-        **_rk4_context(model, target, stage, "", literals), "nu": f"{model.name.upper()}_NU", "nnz": body.n_nonzeros,
+        **_rk4_context(model, target, stage, literals), "nu": f"{model.name.upper()}_NU", "nnz": body.n_nonzeros,
         "rest": list(body.rest),
         "stages": [{"at": at, "next": nxt, "locals": loc, "writes": w}
                    for at, nxt, loc, w in zip(_STAGE_POINTS, _STAGE_NEXT, body.locals, body.writes)],
     }  # fmt: skip
 
 
-def _rk4_context(model: Model, target: CTarget, stage: str, extra: str, literals: dict | None = None) -> dict:
-    """What the ``rk4_steps`` macro needs: the stage call, sizes, literals, the quaternion."""
+def _rk4_context(model: Model, target: CTarget, stage: str, literals: dict | None = None) -> dict:
+    """What the ``rk4_steps`` macro needs: the function each stage calls (``stage(x, u, p, k)``; a
+    hoisted step sets ``inline`` instead), sizes, literals, the quaternion."""
     if literals is None:
         literals = print_c(model, (), target.precision, False).literals
     suffix = "f" if target.precision == "float" else ""
     return {
-        "ctype": target.ctype, "nx": f"{model.name.upper()}_NX", "stage": stage, "extra": extra,
+        "ctype": target.ctype, "nx": f"{model.name.upper()}_NX", "stage": stage,
         "lit": literals, "quaternion": list(model.unit_quaternion), "angles": [], "unrolled": False, "inline": None,
         "sqrt": f"sqrt{suffix}", "sin": f"sin{suffix}", "cos": f"cos{suffix}",
     }  # fmt: skip
@@ -322,7 +323,7 @@ def c_rk4_statements(model: Model, precision: str, stage: str) -> str:
     the stage updates in loops), as the float ``rk4`` writes them at -Os; the benchmark composes
     other tools' RK4 with it."""
     target = next(t for t in C_TARGETS if t.precision == precision)
-    return render.render_macro("c/macros.j2", "rk4_steps", _rk4_context(model, target, stage, ""))
+    return render.render_macro("c/macros.j2", "rk4_steps", _rk4_context(model, target, stage))
 
 
 def c_outputs(model: Model, airframe: Airframe, functions: tuple[Function, ...] = FUNCTIONS) -> list[render.Output]:

@@ -307,7 +307,9 @@ def dc_motors_on_battery(model: Model, electrical_lag: bool = False) -> Model:
         # open-circuit voltage (sympy.simplify of the Piecewise form took 11 s of a 12 s build).
         plain = [sp.Dummy(f"D{k}") for k in range(n)], sp.Dummy("E")
         supply, battery_current, _ = _quasi_static_supply(*plain, omega, voltage)
-        if sp.cancel(supply - (plain[1] - symbol("R_int") * battery_current)) != 0:
+        # V = E - R_int I through the cell model itself (its open-circuit terms cancel as they are built)
+        drop = battery_terminal_voltage(soc.symbol, battery_current) - battery_terminal_voltage(soc.symbol, 0)
+        if sp.cancel(supply - (plain[1] + drop)) != 0:
             raise ArithmeticError("the terminal voltage does not satisfy V = E - R_int I")
         open_circuit = battery_terminal_voltage(soc.symbol, 0)
         supply, battery_current, currents = _quasi_static_supply(duties, open_circuit, omega, voltage)

@@ -31,7 +31,8 @@ FNR == 1 {
 END {
     total()
     print "\nstack: each function's own frame (gcc -fstack-usage). Add the callees' frames: <model>_f32_rk4"
-    print "calls <model>_f32_f at -Os (it writes its four stages out otherwise); the functions call sinf/cosf"
+    print "calls <model>_f32_f at -Os, and otherwise its _rk4_sincos where gcc kept a copy (it writes its four"
+    print "stages out); the functions call sinf/cosf"
     print "(newlib) unless the model has no trigonometry. A name with a suffix (.constprop) is a copy gcc made."
 }
 function total() {
