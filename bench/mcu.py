@@ -138,10 +138,10 @@ def _measures(per: dict[str, int], undefined: set[str], linked: dict) -> dict:
 
 
 def _code_of(table: dict[str, int], prefix: str, name: str) -> int:
-    """Code bytes of our function ``name`` and of what gcc kept of the static helpers only it calls
-    (rk4's ``_sincos``, and the ``_stage`` of rk4_and_jacobians, inlined or kept as copies such as
-    ``.constprop.0``)."""
-    own = re.compile(rf"{re.escape(prefix + name)}(_stage|_sincos)?(\.\w+)*")
+    """Code bytes of our function ``name`` and of a copy gcc kept of the static helper only it calls
+    (rk4's ``_sincos``, kept as ``.constprop.0`` or the like). The step Jacobians' chain rule and its
+    stage, which two functions share, count as called routines, not as either's code."""
+    own = re.compile(rf"{re.escape(prefix + name)}(_sincos)?(\.\w+)*")
     return sum(size for symbol, size in table.items() if own.fullmatch(symbol))
 
 
