@@ -21,8 +21,10 @@ $(NODE_STAMP): package.json package-lock.json
 derive: $(STAMP)
 	$(PY) -m derive generate
 
+# One pytest-xdist worker per core; tests/conftest.py keeps each file (and the users of one compiled
+# library) in one worker and starts the MISRA and EVA checks once, beside them.
 test: $(STAMP) $(NODE_STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadgroup
 
 check-generated: $(STAMP)
 	$(PY) -m derive check --root $(ROOT)

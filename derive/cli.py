@@ -191,6 +191,10 @@ def _selected_models(names: Sequence[str] | None) -> tuple[str, ...]:
     return tuple(n for n in ALL_MODELS if n in set(names))  # the usual order, each once
 
 
+#: generate and check render the models in one process per usable core (derive.manifest.outputs_for).
+_JOBS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def _built_models(args: argparse.Namespace) -> list[Model]:
     """The models of ``--model`` (default: all), or with ``--options`` the base models of
     ``--model`` with those options (:func:`derive.catalog.custom`)."""
@@ -251,7 +255,7 @@ def _generate(args: argparse.Namespace) -> int:
         # reported at once, and a run refused on the way leaves nothing behind.
         out = _output_folder(args.out)
         _refuse_committed_folder(out, Path("." if args.root is None else args.root))
-        outputs = _relocated(outputs_for(_built_models(args), airframe))
+        outputs = _relocated(outputs_for(_built_models(args), airframe, _JOBS))
         out.mkdir(exist_ok=True)
         changed = render.write_outputs(outputs, out, remove_stale=False)
         where = f"written in {out}"
@@ -269,7 +273,7 @@ def _generate(args: argparse.Namespace) -> int:
                 f"{DEFAULT_AIRFRAME}), and make check-generated compares against it; "
                 "write to another folder with --out DIR"
             )
-        changed = render.write_outputs(all_outputs(airframe), root)
+        changed = render.write_outputs(all_outputs(airframe, jobs=_JOBS), root)
         where = "written or removed"
     print(f"derive: {len(changed)} file(s) {where}" + "".join(f"\n  {c}" for c in changed))
     return 0
@@ -296,7 +300,7 @@ def _fmu(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     root = _existing_folder(args.root, "--root")
     airframe = None if args.airframe is None else resolve_airframe(args.airframe)
-    problems = render.check_outputs(all_outputs(airframe), root)
+    problems = render.check_outputs(all_outputs(airframe, jobs=_JOBS), root)
     if problems:
         print("generated files are stale; run `make derive`:\n" + "\n".join(problems), file=sys.stderr)
         return 1

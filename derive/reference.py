@@ -89,10 +89,19 @@ class Reference:
     @cache  # noqa: B019  (one Reference per model lives for the whole process)
     def _compiled(self, name: str, magnitudes: bool):
         fn = self.functions[name]
-        exprs = [e for m in fn.matrices(self.model) for e in m]
-        if magnitudes:
-            exprs = [magnitude(e) for e in exprs]
-        return _vectorized([_symbols(self.model, a) for a in fn.inputs], exprs)
+        parts = [self._matrix(fn.inputs, m, magnitudes) for m in fn.matrices(self.model)]
+
+        def call(*values):
+            return np.concatenate([part(*values) for part in parts])
+
+        return call
+
+    @cache  # noqa: B019
+    def _matrix(self, inputs: tuple[str, ...], matrix: sp.ImmutableMatrix, magnitudes: bool):
+        """One output matrix, compiled once however many functions output it (f_and_jacobians
+        outputs f's and jacobians' own: the same expressions, so the same compiled reference)."""
+        exprs = [magnitude(e) for e in matrix] if magnitudes else list(matrix)
+        return _vectorized([_symbols(self.model, a) for a in inputs], exprs)
 
     def _split(self, fn: Function, flat: np.ndarray) -> list[np.ndarray]:
         out, start = [], 0

@@ -28,8 +28,45 @@ def require_tool(program: str, package: str) -> str:
     return path
 
 
+def _is_worker(config) -> bool:
+    """True in a pytest-xdist worker (make test runs one per core)."""
+    return hasattr(config, "workerinput")
+
+
+def pytest_configure(config):
+    # pytest-xdist registers this marker; without it (-p no:xdist) the marks below stay valid.
+    config.addinivalue_line("markers", "xdist_group(name): the tests of one group run in one xdist worker")
+    if not _is_worker(config):
+        import background
+
+        background.open_session()
+
+
+#: The background checks' collectors (tests/background.py): a group of their own, after every other
+#: test in a run without xdist. Under xdist (which queues the groups with the most tests first) they
+#: come after every file with more tests than they have, so the checks have most of the suite's time.
+_COLLECTORS = ("test_misra.py", "test_eva.py::test_eva_proves")
+#: Test files that share the session fixture ``libraries`` (every model's C compiled): one xdist
+#: group, so that it is built once.
+_LIBRARY_USERS = ("test_codegen_c.py", "test_cross_implementations.py", "test_eva.py")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Groups for ``pytest -n auto --dist loadgroup`` (make test; one group per file, the users of
+    ``libraries`` together, so that module and session fixtures run once; other --dist modes ignore
+    them), and the background checks' collectors last."""
+    collectors = [item for item in items if item.nodeid.removeprefix("tests/").startswith(_COLLECTORS)]
+    items[:] = [item for item in items if item not in collectors] + collectors
+    for item in items:
+        name = item.path.name
+        group = "background" if item in collectors else "libraries" if name in _LIBRARY_USERS else name
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
 def pytest_collection_finish(session):
-    """Start the slow external checks of the collected tests in the background (tests/background.py)."""
+    """Start the slow external checks of the collected tests in the background (tests/background.py);
+    under xdist the first worker to finish collecting starts them, once for the session."""
     names = {item.path.name for item in session.items}
     for module in ("test_misra", "test_eva"):
         if f"{module}.py" in names:
@@ -37,9 +74,10 @@ def pytest_collection_finish(session):
 
 
 def pytest_sessionfinish(session, exitstatus):
-    import background
+    if not _is_worker(session.config):
+        import background
 
-    background.stop_all()
+        background.close_session()
 
 
 def pytest_addoption(parser):

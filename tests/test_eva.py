@@ -37,7 +37,7 @@ GUARD = "((t3 >= 1.0/1000000.0) ? ((1.0/t3)) : (((t3 <= -1.0/1000000.0) ? ((1.0/
 def start_in_background() -> None:
     """Called by conftest.py when this file's tests are collected."""
     if shutil.which("frama-c"):
-        background.start(NAME, [sys.executable, "-m", "derive.eva", "--generated", str(GENERATED_C)], ROOT)
+        background.start(NAME, lambda: ([sys.executable, "-m", "derive.eva", "--generated", str(GENERATED_C)], ROOT))
 
 
 def test_eva_proves_every_generated_c_file_free_of_run_time_errors():

@@ -45,28 +45,31 @@ def _comment_everywhere(package: Path) -> int:
 #: The script of the commented copy's run: it prints which derive it imported, then generates.
 _COPY_SCRIPT = (
     "import derive, sys; print(derive.__file__); "
-    "from derive.__main__ import main; sys.exit(main(['generate', '--root', sys.argv[1]]))"
+    "from derive.__main__ import main; sys.exit(main(['generate', '--out', sys.argv[1]]))"
 )
 
 
 @pytest.fixture(scope="module")
 def derivations(tmp_path_factory):
-    """Three fresh derivations at once (half a minute each, on the machine's two cores):
+    """Two fresh derivations at once (each renders the models in a process per core, so on two cores
+    the pair takes about a minute):
 
     * ``seed1``: ``derive generate --root`` with PYTHONHASHSEED=1;
-    * ``seed4242``: ``derive generate --out`` (the relocated layout: c/, python/, docs/) with 4242;
-    * ``commented``: ``derive generate --root`` by a copy of derive/ with comment lines added to
-      every module (seed 0).
+    * ``seed4242``: ``derive generate --out`` (the relocated layout: c/, python/, docs/) with 4242, run
+      by a copy of derive/ with comment lines added to every module.
+
+    The second differs from the first in three ways at once (hash seed, --out, comments), and each test
+    below that compares them, or the second with the committed files, fails if any one of the three
+    changes a byte. A failure names the file; ``derive generate`` by hand then tells which it was.
     """
-    a, b, c = (tmp_path_factory.mktemp(n) for n in ("seed1", "seed4242", "commented"))
+    a, b = (tmp_path_factory.mktemp(n) for n in ("seed1", "seed4242"))
     copy = tmp_path_factory.mktemp("checkout")
     shutil.copytree(ROOT / "derive", copy / "derive", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "templates", copy / "templates")
     assert _comment_everywhere(copy / "derive") >= 15
     jobs = {
         "seed1": ([sys.executable, "-m", "derive", "generate", "--root", str(a)], ROOT, {"PYTHONHASHSEED": "1"}),
-        "seed4242": ([sys.executable, "-m", "derive", "generate", "--out", str(b / "out")], ROOT, {"PYTHONHASHSEED": "4242"}),
-        "commented": ([sys.executable, "-c", _COPY_SCRIPT, str(c)], copy, {"PYTHONHASHSEED": "0", "PYTHONPATH": str(copy)}),
+        "seed4242": ([sys.executable, "-c", _COPY_SCRIPT, str(b / "out")], copy, {"PYTHONHASHSEED": "4242", "PYTHONPATH": str(copy)}),
     }  # fmt: skip
     runs = {
         name: subprocess.Popen(cmd, cwd=cwd, env={**os.environ, **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -76,8 +79,8 @@ def derivations(tmp_path_factory):
     for name, run in runs.items():
         stdout[name], stderr = run.communicate()
         assert run.returncode == 0, f"{name}: {stderr}"
-    assert stdout["commented"].splitlines()[0] == str(copy / "derive" / "__init__.py")  # the edited copy ran
-    return {"seed1": a, "seed4242": b / "out", "commented": c}
+    assert stdout["seed4242"].splitlines()[0] == str(copy / "derive" / "__init__.py")  # the edited copy ran
+    return {"seed1": a, "seed4242": b / "out"}
 
 
 def _relocated(tree: dict[str, bytes]) -> dict[str, bytes]:
@@ -102,15 +105,18 @@ def _reported(stderr: str) -> set[str]:
 
 
 def test_derive_is_byte_identical_across_hash_seeds(derivations):
-    """Seed 1 (generate --root) against seed 4242 (generate --out, compared in its layout)."""
+    """Seed 1 (generate --root) against seed 4242 (generate --out by the commented copy, compared in
+    its layout)."""
     first, second = _relocated(snapshot(derivations["seed1"])), snapshot(derivations["seed4242"])
     assert first and first.keys() == second.keys()
     for path in first:
-        assert first[path] == second[path], f"{path} differs between hash seeds 1 and 4242 (or --root and --out)"
+        assert first[path] == second[path], f"{path} differs between hash seeds 1 and 4242 (or --root and --out, or the comments)"
 
 
-def test_generate_out_with_the_defaults_reproduces_the_committed_files(derivations):
-    """Every model, the default airframe, into --out: byte for byte what generated/ and docs/ hold."""
+def test_generate_out_by_a_commented_copy_of_derive_reproduces_the_committed_files(derivations):
+    """Every model, the default airframe, into --out: byte for byte what generated/ and docs/ hold,
+    although every module of the derive/ that ran had comment lines added (preamble hashes cover a
+    file's template, context and printer versions, not derive's source)."""
     fresh = snapshot(derivations["seed4242"])
     committed = {**snapshot(ROOT / "generated"), "docs/equations.md": (ROOT / "docs" / "equations.md").read_bytes()}
     assert fresh.keys() == committed.keys(), sorted(fresh.keys() ^ committed.keys())
@@ -155,15 +161,6 @@ def test_a_stale_golden_file_is_shown_as_a_unified_diff(tmp_path):
     text = first_difference("generated/m.c", tmp_path / "a", tmp_path / "b")
     assert "--- generated/m.c (committed)" in text and "+++ generated/m.c (fresh)" in text
     assert "-y = 2;" in text and "+y = 3;" in text
-
-
-def test_a_comment_only_edit_of_derive_leaves_generated_unchanged(derivations):
-    """Preamble hashes cover a file's template, context and printer versions, not derive's source."""
-    out = derivations["commented"]
-    fresh = snapshot(out)
-    assert fresh.keys() >= {f"generated/{p}" for p in snapshot(ROOT / "generated")} | {"docs/equations.md"}
-    changed = [p for p, data in fresh.items() if (ROOT / p).read_bytes() != data]
-    assert not changed, f"a comment-only edit changed {changed}\n" + first_difference(changed[0], ROOT, out)
 
 
 def test_check_generated_names_exactly_a_hand_edit_and_a_stray_file(derivations, tmp_path):
@@ -220,3 +217,40 @@ def test_every_output_starts_with_the_preamble(derivations):
         text = data.decode("utf-8")
         assert "DO NOT EDIT" in text[:400] and "template:" in text[:400] and "inputs: sha256" in text[:400], path
         assert str(ROOT) not in text and str(root) not in text, f"{path} contains an absolute path"
+
+
+#: Renders three models in forked processes and in this one; prints how many times the forked path
+#: ran, and whether paths and texts agree.
+_JOBS_SCRIPT = """
+from derive import manifest
+from derive.catalog import build
+calls = []
+in_processes = manifest._in_processes
+manifest._in_processes = lambda *args: calls.append(1) or in_processes(*args)
+models = [build("table6_plus"), build("quat_x"), build("nearhover_x")]
+forked = manifest.outputs_for(models, jobs=2)
+serial = manifest.outputs_for(models, jobs=1)
+print(len(calls))
+print([o.path for o in forked] == [o.path for o in serial], [o.text for o in forked] == [o.text for o in serial])
+c_outputs = manifest.codegen.c_outputs
+def failing(model, frame):  # the two smaller models fail: the first of them in models' order is raised
+    if model.name != "quat_x":
+        raise ValueError(f"{model.name} failed")
+    return c_outputs(model, frame)
+manifest.codegen.c_outputs = failing
+try:
+    manifest.outputs_for(models, jobs=2)
+except ValueError as error:
+    print(str(error).replace(" ", "_"))
+"""
+
+
+def test_rendering_in_processes_gives_what_one_process_gives():
+    """derive generate and check render the models in one forked process per core (derive.manifest):
+    the same files, byte for byte and in the same order (quat_x, the largest, is rendered first), and
+    a model that fails raises as in one process (the first failing model in the order given).
+    Run in a fresh interpreter, where nothing but the main thread runs (a pytest worker has more
+    threads, and would render in one process)."""
+    run = subprocess.run([sys.executable, "-c", _JOBS_SCRIPT], cwd=ROOT, capture_output=True, text=True, check=False)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["1", "True", "True", "table6_plus_failed"], run.stdout

@@ -2,9 +2,9 @@
 
 Every generated C file (double and float, every model) may show findings only of the rules in
 :data:`DEVIATIONS`, each an advisory rule with the reason it is not met (README lists the same). The
-check over all files takes about two minutes of CPU (cppcheck's value flow on the long generated
-functions), so it starts in the background when the suite is collected (conftest.py) and this test
-collects it. A seeded violation shows the check finds what it should, so it cannot pass by not running.
+check over all files takes several minutes of CPU (cppcheck 2.10's symbol database and value flow on
+the long generated functions), so it starts in the background when the suite is collected (conftest.py, tests/background.py)
+and this test collects it. A seeded violation shows the check finds what it should, so it cannot pass by not running.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import background
@@ -31,22 +30,30 @@ FINDING = re.compile(
     re.MULTILINE,
 )
 NAME = "misra"
-_COPIES: list[Path] = []  # the copies of generated/c being checked, removed when collected
 
 
 def command(files: list[Path], include: Path) -> list[str]:
+    """cppcheck with its MISRA addon. ``UNUSEDFUNCTION_ONLY=1`` makes cppcheck skip its own checkers
+    (bounds, null pointers, ...; cppcheck 2.10's lib/cppcheck.cpp, CppCheck::checkNormalTokens, ticket
+    10648), whose findings this test never reads: the addon works on the dump, which is written
+    before them, so its findings are the same, and the run takes about a third less time."""
     cppcheck = shutil.which("cppcheck") or "cppcheck"
-    return [cppcheck, "--addon=misra", "--std=c99", "--max-configs=1", "-q", f"-I{include}", *map(str, files)]
+    flags = ["--addon=misra", "--std=c99", "--max-configs=1", "-q", f"-I{include}"]
+    return ["env", "UNUSEDFUNCTION_ONLY=1", cppcheck, *flags, *map(str, files)]
+
+
+def _prepare() -> tuple[list[str], Path]:
+    """cppcheck writes its .dump and .ctu-info files beside the sources, so it checks a copy of
+    generated/c (in the session's background folder, removed with it), never the folder itself."""
+    copy = background.work_dir(NAME) / "c"
+    shutil.copytree(GENERATED_C, copy)
+    return command(sorted(copy.glob("*.c")), copy), copy
 
 
 def start_in_background() -> None:
-    """Called by conftest.py when this file's tests are collected. cppcheck writes its .dump and
-    .ctu-info files beside the sources, so it checks a copy of generated/c, never the folder itself."""
+    """Called by conftest.py when this file's tests are collected (once per session)."""
     if shutil.which("cppcheck"):
-        copy = Path(tempfile.mkdtemp(prefix="quadcopter-misra-")) / "c"
-        shutil.copytree(GENERATED_C, copy)
-        _COPIES.append(copy.parent)
-        background.start(NAME, command(sorted(copy.glob("*.c")), copy), copy)
+        background.start(NAME, _prepare)
 
 
 def findings(output: str) -> list[tuple[str, int, str]]:
@@ -57,8 +64,6 @@ def test_generated_c_has_no_misra_findings_but_the_documented_deviations():
     require_tool("cppcheck", "cppcheck")
     start_in_background()
     status, output = background.result(NAME)
-    while _COPIES:
-        shutil.rmtree(_COPIES.pop(), ignore_errors=True)
     assert status == 0, output
     found = findings(output)
     checked = {Path(f).name for f, _, _ in found}
