@@ -38,18 +38,18 @@ def outputs_for(models: list[Model], airframe: Airframe | None = None, jobs: int
     for model in models:  # an AirframeError naming the missing section before anything is rendered
         frames[model.name].values_for(model.params)
     work = [(model, frames[model.name]) for model in models]
+
     def equations() -> Output:
         return docs.equations_document(models, airframe or builtin_airframe(), frames)
 
     if jobs > 1 and len(work) > 1 and _can_fork():
         document, per_model = _in_processes(work, jobs, equations)
     else:
-        document, per_model = equations(), [_model_outputs(i, work) for i in range(len(work))]
+        document, per_model = equations(), [_model_outputs(*w) for w in work]
     return [document, *(o for outputs in per_model for o in outputs), *codegen.build_fragments(models)]
 
 
-def _model_outputs(index: int, work: list[tuple[Model, Airframe]]) -> list[Output]:
-    model, frame = work[index]
+def _model_outputs(model: Model, frame: Airframe) -> list[Output]:
     return codegen.c_outputs(model, frame) + codegen.python_outputs(model, frame)
 
 
@@ -57,7 +57,7 @@ _WORK: list[tuple[Model, Airframe]] = []  # what the forked processes of _in_pro
 
 
 def _render(index: int) -> list[Output]:
-    return _model_outputs(index, _WORK)
+    return _model_outputs(*_WORK[index])
 
 
 def _in_processes(work, jobs, meanwhile):

@@ -56,11 +56,11 @@ def pytest_collection_modifyitems(config, items):
     """Groups for ``pytest -n auto --dist loadgroup`` (make test; one group per file, the users of
     ``libraries`` together, so that module and session fixtures run once; other --dist modes ignore
     them), and the background checks' collectors last."""
-    collectors = [item for item in items if item.nodeid.removeprefix("tests/").startswith(_COLLECTORS)]
-    items[:] = [item for item in items if item not in collectors] + collectors
+    collects = {item.nodeid: item.nodeid.removeprefix("tests/").startswith(_COLLECTORS) for item in items}
+    items.sort(key=lambda item: collects[item.nodeid])  # stable: the collectors last, in their order
     for item in items:
         name = item.path.name
-        group = "background" if item in collectors else "libraries" if name in _LIBRARY_USERS else name
+        group = "background" if collects[item.nodeid] else "libraries" if name in _LIBRARY_USERS else name
         item.add_marker(pytest.mark.xdist_group(group))
 
 

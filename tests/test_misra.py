@@ -3,8 +3,9 @@
 Every generated C file (double and float, every model) may show findings only of the rules in
 :data:`DEVIATIONS`, each an advisory rule with the reason it is not met (README lists the same). The
 check over all files takes several minutes of CPU (cppcheck 2.10's symbol database and value flow on
-the long generated functions), so it starts in the background when the suite is collected (conftest.py, tests/background.py)
-and this test collects it. A seeded violation shows the check finds what it should, so it cannot pass by not running.
+the long generated functions), so it starts in the background when the suite is collected (conftest.py,
+tests/background.py) and this test collects it. A seeded violation shows the check finds what it
+should, so it cannot pass by not running.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ def command(files: list[Path], include: Path) -> list[str]:
     """cppcheck with its MISRA addon. ``UNUSEDFUNCTION_ONLY=1`` makes cppcheck skip its own checkers
     (bounds, null pointers, ...; cppcheck 2.10's lib/cppcheck.cpp, CppCheck::checkNormalTokens, ticket
     10648), whose findings this test never reads: the addon works on the dump, which is written
-    before them, so its findings are the same, and the run takes about a third less time."""
+    before them, so its findings are the same, and the run takes about a quarter less CPU (420 s
+    against 552 s over the 24 files, one at a time)."""
     cppcheck = shutil.which("cppcheck") or "cppcheck"
     flags = ["--addon=misra", "--std=c99", "--max-configs=1", "-q", f"-I{include}"]
     return ["env", "UNUSEDFUNCTION_ONLY=1", cppcheck, *flags, *map(str, files)]
