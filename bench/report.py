@@ -112,6 +112,12 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
         ours_ops=ops["ours"][precision]["jacobians"], sf_ops=ops[sf_key]["jacobians"], sf_layout=SHORT[sf_key],
         sympy=_ns(m("jacobians", "sympy")), floor=_ns(floor_j) if floor_j else "", zero_fill=decided["zero_fill_loop"],
         ours_beyond=_ns(m("jacobians") - (floor_j or 0)), sf_beyond=_ns(sf - (floor_j or 0)),
+        sparse=_ns(m("jacobians_sparse")), zeros=_ns(m("jacobians") - m("jacobians_sparse")),
+        nnz=c["nnz"], entries=c["entries"],
+    ))  # fmt: skip
+    out.append(_target(
+        "jacobians_sparse", where, m("jacobians_sparse") / sf, 0.9,
+        f"{_ns(m('jacobians_sparse'))} / {_ns(sf)} ns = {m('jacobians_sparse') / sf:.2f}", reported=True,
     ))  # fmt: skip
     f, jac, fj = m("f"), m("jacobians"), m("f_and_jacobians")
     r = fj / (f + jac)

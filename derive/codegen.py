@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from derive import render
 from derive.airframes import Airframe
-from derive.functions import FUNCTIONS, Array, Function, by_name, for_target
+from derive.functions import FUNCTIONS, NNZ, Array, Function, by_name, for_target, jacobian_pattern
 from derive.model import Model, short_number
 from derive.printing import (
     Printed,
@@ -46,8 +46,10 @@ class CTarget:
     and clang define at -Os and -Oz), and keep table6_plus's float f + jacobians + rk4 under 2 KiB
     on a Cortex-M4F at -Os: the step calls f four times instead, and arrays with more than
     :data:`_ZERO_FILL_MIN` structural zeros are cleared in a loop first. At every other level, and
-    always without them, every entry is stored once (measured fastest on hosts: gcc turns the loop
-    into memset or ``rep stos``).
+    always without them, every entry is stored once, in index order with the zeros among the
+    non-zeros (measured fastest on hosts: gcc turns the loop into memset or ``rep stos``, and merges
+    neighbouring stores; the float table6_plus jacobians stored its zeros first and was 12% slower
+    than SymPy's plain printer, which stores in index order).
     """
 
     target: str
@@ -360,10 +362,18 @@ def c_outputs(model: Model, airframe: Airframe, functions: tuple[Function, ...] 
         "default_params": [_literal(v) for v in airframe.values_for(model.params)],
         "default_params_f32": [_literal(v) + "F" for v in airframe.values_for(model.params)],
         "precisions": precisions,
+        "patterns": _patterns(model, [fn for target in C_TARGETS for fn in for_target(target.target, functions, model)]),
         **_quantities(model, prefix),
     }
     outputs.insert(0, render.render(f"generated/c/{model.name}.h", "c/model.h.j2", model.name, header))
     return outputs
+
+
+def _patterns(model: Model, functions: list[Function]) -> list[dict]:
+    """The structural non-zero patterns that ``functions``' outputs are laid out by (``A_nz`` by
+    A's): the dimension counting them, the dense output's name and its row-major flat indices."""
+    used = {s for fn in functions for a in fn.output_arrays() for s in a.shape if s in NNZ}
+    return [{"nnz": s, "name": NNZ[s], "index": jacobian_pattern(model)[NNZ[s]]} for s in NNZ if s in used]
 
 
 def _batch_arrays(printed: Printed, columns: dict[str, int]) -> list[dict]:
@@ -466,7 +476,10 @@ def python_outputs(
     outputs = []
     for target, module, suffix, template in files:
         printed = print_python(model, for_target(target, functions, model), module)
-        context = {**common, "functions": _python_functions(model, printed, module)}
+        context = {
+            **common, "functions": _python_functions(model, printed, module),
+            "patterns": _patterns(model, list(for_target(target, functions, model))),
+        }  # fmt: skip
         outputs.append(render.render(f"generated/python/{model.name}{suffix}.py", template, model.name, context))
     return outputs
 

@@ -38,12 +38,15 @@ from derive.model import Model
 __all__ = [
     "ARRAYS",
     "FUNCTIONS",
+    "NNZ",
     "TARGETS",
     "Array",
     "Function",
     "by_name",
+    "dim",
     "dims",
     "for_target",
+    "jacobian_pattern",
 ]
 
 #: Where a function can be generated: C in double and float, scalar Python, numpy batch, CasADi.
@@ -60,8 +63,7 @@ class Array:
 
     def sizes(self, model: Model) -> tuple[int, ...]:
         """The shape in numbers for ``model``."""
-        d = dims(model)
-        return tuple(d[s] if isinstance(s, str) else s for s in self.shape)
+        return tuple(dim(model, s) if isinstance(s, str) else s for s in self.shape)
 
     def size(self, model: Model) -> int:
         """The number of entries (1 for a scalar)."""
@@ -72,8 +74,20 @@ class Array:
 
 
 def dims(model: Model) -> dict[str, int]:
-    """The dimension names a shape may use, with their values for ``model``."""
+    """The model's dimensions a shape may use, with their values for ``model`` (the counts of
+    structural non-zeros, ``A_NNZ`` and ``B_NNZ``, are :func:`dim`'s, from the Jacobians)."""
     return {"NX": model.nx, "NU": model.nu, "NP": model.npar, "NROTORS": model.nrotors, "NY": model.ny}
+
+
+#: The dimensions that count an output's structural non-zeros, and the dense output they belong to.
+NNZ = {"A_NNZ": "A", "B_NNZ": "B"}
+
+
+def dim(model: Model, name: str) -> int:
+    """One dimension by name: :func:`dims`'s, or the length of a :func:`jacobian_pattern`."""
+    if name in NNZ:
+        return len(jacobian_pattern(model)[NNZ[name]])
+    return dims(model)[name]
 
 
 _x = Array("x", ("NX",), "state")
@@ -98,6 +112,8 @@ ARRAYS = {
         Array("C", ("NY", "NX"), "dh/dx, row-major"),
         Array("D", ("NY", "NU"), "dh/du, row-major"),
         Array("F_p", ("NX", "NP"), "df/dp, row-major"),
+        Array("A_nz", ("A_NNZ",), "the structural non-zeros of A, at the row-major indices of jacobian_pattern"),
+        Array("B_nz", ("B_NNZ",), "the structural non-zeros of B, at the row-major indices of jacobian_pattern"),
         Array("H_p", ("NY", "NP"), "dh/dp, row-major"),
     )
 }  # fmt: skip
@@ -185,6 +201,27 @@ def _jacobians(model: Model) -> tuple[sp.MatrixBase, ...]:
 
 
 @cache
+def jacobian_pattern(model: Model) -> dict[str, tuple[int, ...]]:
+    """The structural non-zeros of A = df/dx and B = df/du: for each, the row-major flat indices of
+    the entries that are not identically zero in SymPy's Jacobians (every other entry is 0 at every
+    point), in increasing order. ``jacobians_sparse`` writes the values in this order."""
+    A, B = _jacobians(model)
+    pattern = {name: tuple(i for i, e in enumerate(m) if e != 0) for name, m in (("A", A), ("B", B))}
+    empty = [name for name, index in pattern.items() if not index]
+    if empty:  # a zero-length C array is not C99
+        raise ValueError(f"model {model.name!r}: {' and '.join(empty)} has no structural non-zero")
+    return pattern
+
+
+@cache
+def _sparse_jacobians(model: Model) -> tuple[sp.MatrixBase, ...]:
+    pattern = jacobian_pattern(model)
+    return tuple(
+        sp.ImmutableMatrix([m[i] for i in pattern[name]]) for name, m in zip(("A", "B"), _jacobians(model), strict=True)
+    )
+
+
+@cache
 def _parameter_jacobian(model: Model) -> tuple[sp.MatrixBase, ...]:
     return (sp.ImmutableMatrix(model.rhs.jacobian(model.p)),)
 
@@ -238,6 +275,16 @@ FUNCTIONS: tuple[Function, ...] = (
         doc="f, A and B in one pass, sharing trigonometry and subexpressions.",
         python_doc="xdot, A and B in one pass, sharing subexpressions.",
         targets=_GENERATED, expressions=lambda m: (m.rhs, *_jacobians(m)),
+    ),
+    Function(
+        "jacobians_sparse", ("x", "u", "p"), ("A_nz", "B_nz"),
+        doc=(
+            "The structural non-zeros of A and B only (an EKF's or MPC's sparse Jacobians): "
+            "A[{MODEL}_A_NZ_INDEX[k]] = A_nz[k] for k < {MODEL}_A_NNZ, B likewise; every other entry of A and B is 0."
+        ),
+        python_doc="The structural non-zeros of A and B: A_nz[k] is A's flat row-major entry A_NZ_INDEX[k], B_nz likewise.",
+        numpy_doc="The structural non-zeros of A and B for every column of x: A_nz (A_NNZ, N) at A_NZ_INDEX, B_nz likewise.",
+        targets=_GENERATED, expressions=_sparse_jacobians,
     ),
     Function(
         "rk4", ("x", "u", "p", "dt"), ("x_next",),

@@ -11,14 +11,16 @@ the two compiled implementations users pick between.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
-from conftest import HOVER, PRECISIONS, load, load_numpy, nominal, scalar_evaluator
+from conftest import GENERATED_C, HOVER, PRECISIONS, load, load_numpy, nominal, scalar_evaluator
 
 from derive import casadi_backend
 from derive.catalog import ALL_MODELS, build
 from derive.codegen import NEAR_ANGLE
-from derive.functions import by_name, for_target
+from derive.functions import by_name, for_target, jacobian_pattern
 from derive.printing import step_angles
 from derive.reference import (
     DT,
@@ -162,6 +164,40 @@ def test_generated_c_equals_casadi_directly(points, libraries):
         for a, b, (_, mag) in zip(mine, theirs, expected(ref, function, args)):
             # Both are correct to ~1e-15 of the term magnitude, so they agree to twice that.
             assert relative_error(a, b, mag).max() <= 2e-12, f"{model.name} C vs CasADi {function}"
+
+
+def test_sparse_jacobians_are_casadis_at_every_non_zero_and_nothing_is_left_out(points, libraries):
+    """``jacobians_sparse`` against CasADi's algorithmic Jacobians (independent of SymPy's symbolic
+    ones, from which the pattern comes), at the 2000 random and the special points: every entry of
+    CasADi's A and B outside the pattern is exactly 0, and the double C's, the float C's and the
+    Python's values are CasADi's entries at the pattern (2e-12 of the term magnitude in double, the
+    float tolerance in float). The pattern the header and the Python modules export is the same."""
+    model, _, x, u, p = points
+    pattern = jacobian_pattern(model)
+    args = [np.asarray(v, dtype=np.float32).astype(float) for v in (x, u, p)]  # the float C's inputs, for all
+    dense = evaluate("casadi", model, "jacobians", args, libraries)
+    sizes = [mag for _, mag in expected(reference(model), "jacobians", args)]
+    n = x.shape[-1]
+    sparse = {
+        implementation: evaluate(implementation, model, "jacobians_sparse", args, libraries)
+        for implementation in ("c_double", "c_float", "python")
+    }
+    for k, name in enumerate(("A", "B")):
+        index = list(pattern[name])
+        flat, size = dense[k].reshape(-1, n), sizes[k].reshape(-1, n)
+        assert np.count_nonzero(np.delete(flat, index, axis=0)) == 0, f"{model.name}: CasADi's {name} outside the pattern"
+        for implementation, outputs in sparse.items():
+            tol = PRECISIONS["float"][3] if implementation == "c_float" else 2e-12
+            err = relative_error(outputs[k], flat[index], size[index]).max()
+            assert err <= tol, f"{model.name} {implementation} {name}_nz: {err:.3g}"
+    header = (GENERATED_C / f"{model.name}.h").read_text()
+    module = load(model.name)
+    for name, index in pattern.items():
+        macro = re.search(rf"#define {model.name.upper()}_{name}_NZ_INDEX \{{(.*?)\}}", header, re.DOTALL)
+        assert macro and [int(v) for v in re.findall(r"\d+", macro[1])] == list(index), name
+        assert re.search(rf"#define {model.name.upper()}_{name}_NNZ {len(index)}\n", header), name
+        assert module.__dict__[f"{name}_NZ_INDEX"] == index and module.__dict__[f"{name}_NNZ"] == len(index)
+        assert load_numpy(model.name).__dict__[f"{name}_NZ_INDEX"] == index
 
 
 @pytest.mark.parametrize("qw", [0.0, 1e-7], ids=["zero", "below the floor"])
