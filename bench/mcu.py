@@ -161,8 +161,9 @@ def _ours(model: Model, out: Path, level: str) -> dict:
 
 def _casadi(model: Model, out: Path, level: str) -> dict:
     per, undefined = {}, set()
-    for fn in BENCHED:
-        code, names = casadi_code(model, "float", (fn.name,))
+    fns = casadi_functions(model, "ca32")
+    for fn in (fn for fn in BENCHED if fn.name in fns):  # CasADi has no jacobians_sparse
+        code, names = casadi_code(model, "float", (fn.name,), fns)
         source = out / f"ca32_{model.name}_{fn.name}.c"
         source.write_text(code, encoding="utf-8")
         obj = source.with_suffix(".o")
@@ -172,7 +173,6 @@ def _casadi(model: Model, out: Path, level: str) -> dict:
         )
         if fn.name in TARGET:
             undefined |= _undefined(obj)
-    fns = casadi_functions(model, "ca32")
     code, names = casadi_code(model, "float", TARGET, fns)
     source = out / f"ca32_{model.name}_all.c"
     source.write_text(code, encoding="utf-8")

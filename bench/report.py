@@ -88,6 +88,14 @@ def _target(
     return {"kind": kind, "where": where, "shown": shown, "met": met, "margin": margin, "noisy": abs(ratio - 1) < NOISE, "reported": reported, "why": why}  # fmt: skip
 
 
+def _sparse_note(dense: float, sparse: float | None, c: dict) -> dict:
+    """The numbers of the jacobians note on the structural zeros: how many entries are non-zeros and
+    what ours takes without the zeros (none in a run from before ``jacobians_sparse``)."""
+    if sparse is None or "nnz" not in c:
+        return {}
+    return {"sparse": _ns(sparse), "zeros": _ns(dense - sparse), "nnz": c["nnz"], "entries": c["entries"]}
+
+
 def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> list[dict]:
     """The C targets of one model, precision and optimization level (``c``: the model's -O2 results,
     for the op counts; ``timed``: its timings at ``level``); the floor one at -O2 only (the floor's own
@@ -112,13 +120,14 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
         ours_ops=ops["ours"][precision]["jacobians"], sf_ops=ops[sf_key]["jacobians"], sf_layout=SHORT[sf_key],
         sympy=_ns(m("jacobians", "sympy")), floor=_ns(floor_j) if floor_j else "", zero_fill=decided["zero_fill_loop"],
         ours_beyond=_ns(m("jacobians") - (floor_j or 0)), sf_beyond=_ns(sf - (floor_j or 0)),
-        sparse=_ns(m("jacobians_sparse")), zeros=_ns(m("jacobians") - m("jacobians_sparse")),
-        nnz=c["nnz"], entries=c["entries"],
+        **_sparse_note(m("jacobians"), m("jacobians_sparse"), c),
     ))  # fmt: skip
-    out.append(_target(
-        "jacobians_sparse", where, m("jacobians_sparse") / sf, 0.9,
-        f"{_ns(m('jacobians_sparse'))} / {_ns(sf)} ns = {m('jacobians_sparse') / sf:.2f}", reported=True,
-    ))  # fmt: skip
+    sparse, sf_sparse = m("jacobians_sparse"), m("jacobians_sparse", "symforce")
+    if sparse is not None and sf_sparse is not None:
+        out.append(_target(
+            "jacobians_sparse", where, sparse / sf_sparse, 0.9, f"{_ns(sparse)} / {_ns(sf_sparse)} ns = {sparse / sf_sparse:.2f}",
+            reported=True,
+        ))  # fmt: skip
     f, jac, fj = m("f"), m("jacobians"), m("f_and_jacobians")
     r = fj / (f + jac)
     out.append(_target(
@@ -249,7 +258,7 @@ def _mcu(name: str, m: dict, functions: list[str]) -> dict:
     return {
         "name": name,
         "per_function": [
-            (fn, o["per_function"][fn], c["per_function"][fn]) for fn in functions if fn in o["per_function"]
+            (fn, o["per_function"][fn], c["per_function"].get(fn, "")) for fn in functions if fn in o["per_function"]
         ],
         "target": (o["f_jac_rk4"], c["f_jac_rk4"]),
         "linked": (o["linked"]["text"], c["linked"]["text"]),

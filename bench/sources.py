@@ -5,7 +5,8 @@ Which functions are compared, and their signatures, come from the declarations
 reference (:mod:`derive.reference`) evaluates, and every implementation exposes each of them as
 ``<prefix>_<model>_<name>`` with the signature of our generated C (:func:`c_signature`), so the
 harness calls them all through the same pointer types. Outputs are dense and row-major everywhere
-(every entry written), as in our generated C.
+(every entry written), as in our generated C; ``jacobians_sparse``'s are the vectors of A's and B's
+structural non-zeros in the order of ``derive.functions.jacobian_pattern``.
 
 SymPy has no RK4: its ``rk4`` is composed around its ``f`` by :func:`derive.codegen.c_rk4_statements`,
 the very statements our own ``rk4`` is made of. SymForce's is its symbolic step (bench/symforce_gen.py).

@@ -362,18 +362,22 @@ def c_outputs(model: Model, airframe: Airframe, functions: tuple[Function, ...] 
         "default_params": [_literal(v) for v in airframe.values_for(model.params)],
         "default_params_f32": [_literal(v) + "F" for v in airframe.values_for(model.params)],
         "precisions": precisions,
-        "patterns": _patterns(model, [fn for target in C_TARGETS for fn in for_target(target.target, functions, model)]),
+        "patterns": _patterns(model, list(for_target("c_double", functions, model)), f"{model.name}_"),
         **_quantities(model, prefix),
     }
     outputs.insert(0, render.render(f"generated/c/{model.name}.h", "c/model.h.j2", model.name, header))
     return outputs
 
 
-def _patterns(model: Model, functions: list[Function]) -> list[dict]:
+def _patterns(model: Model, functions: list[Function], prefix: str) -> list[dict]:
     """The structural non-zero patterns that ``functions``' outputs are laid out by (``A_nz`` by
-    A's): the dimension counting them, the dense output's name and its row-major flat indices."""
-    used = {s for fn in functions for a in fn.output_arrays() for s in a.shape if s in NNZ}
-    return [{"nnz": s, "name": NNZ[s], "index": jacobian_pattern(model)[NNZ[s]]} for s in NNZ if s in used]
+    A's): the dimension counting them, the dense output's name, its row-major flat indices and the
+    functions that write in that order (``prefix`` + name)."""
+    users = {s: sorted({prefix + fn.name for fn in functions for a in fn.output_arrays() if s in a.shape}) for s in NNZ}
+    return [
+        {"nnz": s, "name": NNZ[s], "index": jacobian_pattern(model)[NNZ[s]], "writers": ", ".join(users[s])}
+        for s in NNZ if users[s]
+    ]  # fmt: skip
 
 
 def _batch_arrays(printed: Printed, columns: dict[str, int]) -> list[dict]:
@@ -478,7 +482,7 @@ def python_outputs(
         printed = print_python(model, for_target(target, functions, model), module)
         context = {
             **common, "functions": _python_functions(model, printed, module),
-            "patterns": _patterns(model, list(for_target(target, functions, model))),
+            "patterns": _patterns(model, list(for_target(target, functions, model)), ""),
         }  # fmt: skip
         outputs.append(render.render(f"generated/python/{model.name}{suffix}.py", template, model.name, context))
     return outputs

@@ -21,8 +21,9 @@ itself) have no expressions either: the generated C and Python apply the chain r
 stages on the structural non-zeros (:mod:`derive.chain`), and CasADi differentiates its ``rk4``
 algorithmically.
 
-Shapes are written with the ``Model``'s dimension names (``NX``, ``NU``, ``NP``, ``NROTORS``) or
-plain numbers; :func:`dims` resolves them for one model.
+Shapes are written with the ``Model``'s dimension names (``NX``, ``NU``, ``NP``, ``NROTORS``, ``NY``),
+the counts of A's and B's structural non-zeros (``A_NNZ``, ``B_NNZ``: :data:`NNZ`) or plain numbers;
+:func:`dim` resolves one for a model.
 """
 
 from __future__ import annotations
@@ -204,7 +205,7 @@ def _jacobians(model: Model) -> tuple[sp.MatrixBase, ...]:
 def jacobian_pattern(model: Model) -> dict[str, tuple[int, ...]]:
     """The structural non-zeros of A = df/dx and B = df/du: for each, the row-major flat indices of
     the entries that are not identically zero in SymPy's Jacobians (every other entry is 0 at every
-    point), in increasing order. ``jacobians_sparse`` writes the values in this order."""
+    point), in increasing order: the order of the outputs sized by :data:`NNZ`."""
     A, B = _jacobians(model)
     pattern = {name: tuple(i for i, e in enumerate(m) if e != 0) for name, m in (("A", A), ("B", B))}
     empty = [name for name, index in pattern.items() if not index]
@@ -279,8 +280,8 @@ FUNCTIONS: tuple[Function, ...] = (
     Function(
         "jacobians_sparse", ("x", "u", "p"), ("A_nz", "B_nz"),
         doc=(
-            "The structural non-zeros of A and B only (an EKF's or MPC's sparse Jacobians): "
-            "A[{MODEL}_A_NZ_INDEX[k]] = A_nz[k] for k < {MODEL}_A_NNZ, B likewise; every other entry of A and B is 0."
+            "The structural non-zeros of A and B only (an EKF's or MPC's sparse Jacobians): A[index[k]] = A_nz[k] "
+            "for k < {MODEL}_A_NNZ, with const uint16_t index[] = {MODEL}_A_NZ_INDEX; B likewise; every other entry is 0."
         ),
         python_doc="The structural non-zeros of A and B: A_nz[k] is A's flat row-major entry A_NZ_INDEX[k], B_nz likewise.",
         numpy_doc="The structural non-zeros of A and B for every column of x: A_nz (A_NNZ, N) at A_NZ_INDEX, B_nz likewise.",

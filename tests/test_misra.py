@@ -24,7 +24,8 @@ DEVIATIONS = {
     "(t2*t3 + t6); parentheses around every product would make the long generated expressions "
     "unreadable and change nothing the compiler does",
     "2.5": "advisory: the header declares an index macro for every state, input and parameter "
-    "(TABLE6_PLUS_X_PHI ...) and the sizes for firmware to use; a translation unit uses only some",
+    "(TABLE6_PLUS_X_PHI ...), the sizes and the non-zero patterns (TABLE6_PLUS_A_NZ_INDEX) for firmware "
+    "to use; a translation unit uses only some",
 }
 FINDING = re.compile(
     r"^(?P<file>[^\s:][^:]*):(?P<line>\d+):\d+: style: misra violation[^\n]*\[misra-c2012-(?P<rule>[\d.]+)\]$",
