@@ -20,9 +20,10 @@ ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated" / "c"
 #: -g1: line tables, which the sanitizers' reports need; full -g makes gcc track every local of the
 #: step's Jacobians (thousands of them) and compiles 3 times slower (quat_x_dc.c: 17.5 s, 5.2 s with -g1).
-#: -O0: the instrumentation checks the same at every level, and -O1 compiles the step's Jacobians 2.5
-#: (gcc) to 3.7 (clang) times slower (quat_x_dc.c with -g1: gcc 5.0 s against 2.0 s, clang 8.9 against 2.4 s).
-SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g1", "-O0"]
+#: The level is each build's (BUILDS): -O0, since the instrumentation checks the same at every level and
+#: -O1 compiles the step's Jacobians 2.5 (gcc) to 3.7 (clang) times slower (quat_x_dc.c with -g1: gcc
+#: 5.0 s against 2.0 s, clang 8.9 against 2.4 s); -Os where the code itself differs.
+SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g1"]
 
 
 def _call(model, fn, real: str, sfx: str) -> list[str]:
@@ -107,17 +108,29 @@ def _cases(precision: str) -> bytes:
     return bytes(blob)
 
 
-@pytest.mark.parametrize("compiler, package", [("gcc", "gcc"), ("clang", "clang")])
-@pytest.mark.parametrize("precision", ["double", "float"])
-def test_sanitizers_stay_silent_on_extreme_inputs(tmp_path, compiler, package, precision):
+#: (precision, compiler, its Debian package, level): both compilers, both precisions at -O0, and the
+#: float C once more at -Os, where it takes its other configuration (``__OPTIMIZE_SIZE__``: the
+#: Jacobians' zeros cleared in loops, rk4 calling f four times; the double C has no such branch).
+BUILDS = [
+    ("double", "gcc", "gcc", "-O0"), ("double", "clang", "clang", "-O0"),
+    ("float", "gcc", "gcc", "-O0"), ("float", "clang", "clang", "-O0"), ("float", "gcc", "gcc", "-Os"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("precision, compiler, package, level", BUILDS, ids=["-".join(b[:2] + b[3:]) for b in BUILDS])
+def test_sanitizers_stay_silent_on_extreme_inputs(tmp_path, compiler, package, precision, level):
     cc = require_tool(compiler, package)
     driver = tmp_path / "driver.c"
     driver.write_text(_driver(precision))
     suffix = "" if precision == "double" else "_f32"
     srcs = [driver] + [GENERATED / f"{name}{suffix}.c" for name in ALL_MODELS]
     exe = tmp_path / "driver"
-    objects = compile_objects(cc, ["-std=c99", *SANITIZE, f"-I{GENERATED}"], srcs, tmp_path)
-    link = subprocess.run([cc, *SANITIZE, *map(str, objects), "-o", str(exe), "-lm"], capture_output=True, text=True, check=False)
+    flags = [*SANITIZE, level]
+    objects = compile_objects(cc, ["-std=c99", *flags, f"-I{GENERATED}"], srcs, tmp_path)
+    if level == "-Os":  # the size configuration is the one compiled
+        probe = subprocess.run([cc, *flags, "-dM", "-E", "-"], input="", capture_output=True, text=True, check=True)
+        assert "#define __OPTIMIZE_SIZE__ 1" in probe.stdout
+    link = subprocess.run([cc, *flags, *map(str, objects), "-o", str(exe), "-lm"], capture_output=True, text=True, check=False)
     assert link.returncode == 0, link.stderr
     run = subprocess.run(
         [str(exe)], input=_cases(precision), capture_output=True, check=False, timeout=300,
@@ -136,6 +149,6 @@ def test_the_sanitizer_build_does_report_a_real_bug(tmp_path, compiler, package)
     src = tmp_path / "bug.c"
     src.write_text("int main(void) { volatile int i = 4; int a[4] = {0}; a[i] = 1; return a[0]; }\n")
     exe = tmp_path / "bug"
-    subprocess.run([cc, "-std=c99", *SANITIZE, str(src), "-o", str(exe)], check=True, capture_output=True)
+    subprocess.run([cc, "-std=c99", *SANITIZE, "-O0", str(src), "-o", str(exe)], check=True, capture_output=True)
     run = subprocess.run([str(exe)], capture_output=True, check=False)
     assert run.returncode != 0 and b"runtime error" in run.stderr
