@@ -150,6 +150,7 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
             "float_jacobians", where, r, 1.0, f"{_ns(m('jacobians'))} / {_ns(plain)} ns = {r:.2f}",
             zero_fill=decided["zero_fill_loop"], ours_ops=ops["ours"][precision]["jacobians"],
             sympy_ops=ops["sympy"].get("jacobians", ""),
+            **{key: timed.get("code", {}).get(f"{key}/{precision}/jacobians") for key in ("ours", "sympy")},
         ))  # fmt: skip
     return out
 

@@ -183,6 +183,11 @@ def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Pat
         "targets": {
             t.precision: {"hoist_step": t.hoist_step, "zero_fill_loop": t.zero_fill_loop} for t in C_TARGETS
         },
+        # what gcc made of each precision's jacobians, ours and SymPy's printer's (the float note)
+        "code": {
+            f"{impl.key}/{impl.precision}/jacobians": cbench.code_profile(library, impl.symbols["jacobians"])
+            for impl in impls if impl.key in ("ours", "sympy")
+        },
         "harness": harness,
         "inputs": (x, u, p),
     }
