@@ -365,7 +365,7 @@ def run_all(args: argparse.Namespace) -> dict:
                 results["c"][name] = r
             else:
                 r.pop("harness"), r.pop("inputs")
-            results["levels"][level][name] = {"timings": r["timings"], "errors": r["errors"], "labels": r["labels"]}
+            results["levels"][level][name] = {k: r[k] for k in ("timings", "errors", "labels", "code")}
     results["step_levels"] = {
         level: {
             name: stepjac.benchmark(name, manifest, build, args.repeats, args.batch_ms, SEED, level)
