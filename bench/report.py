@@ -93,7 +93,7 @@ def _sparse_note(dense: float, sparse: float | None, c: dict) -> dict:
     what ours takes without the zeros (none in a run from before ``jacobians_sparse``)."""
     if sparse is None or "nnz" not in c:
         return {}
-    return {"sparse": _ns(sparse), "zeros": _ns(dense - sparse), "nnz": c["nnz"], "entries": c["entries"]}
+    return {"sparse": _ns(sparse), "dense": _ns(dense), "nnz": c["nnz"], "entries": c["entries"]}
 
 
 def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> list[dict]:
