@@ -1,15 +1,17 @@
 """MISRA C:2012 of the generated C, checked with cppcheck's MISRA addon (Debian package cppcheck).
 
 Every generated C file (double and float, every model) may show findings only of the rules in
-:data:`DEVIATIONS`, each an advisory rule with the reason it is not met (README lists the same). The
-check over all files takes several minutes of CPU (cppcheck 2.10's symbol database and value flow on
-the long generated functions), so it starts in the background when the suite is collected (conftest.py,
-tests/background.py) and this test collects it. A seeded violation shows the check finds what it
+:data:`DEVIATIONS`, each an advisory rule with the reason it is not met (README lists the same); the
+float files also in their size configuration (:data:`SIZE`). The
+checks over all files take several minutes of CPU (cppcheck 2.10's symbol database and value flow on
+the long generated functions), so they start in the background when the suite is collected (conftest.py,
+tests/background.py) and these tests collect them. A seeded violation shows the check finds what it
 should, so it cannot pass by not running.
 """
 
 from __future__ import annotations
 
+import functools
 import re
 import shutil
 import subprocess
@@ -32,50 +34,68 @@ FINDING = re.compile(
     re.MULTILINE,
 )
 NAME = "misra"
+#: The float C's size configuration, checked too: gcc and clang define ``__OPTIMIZE_SIZE__`` at -Os,
+#: where the float file takes its other branches (loops clearing the Jacobians' zeros, rk4 calling f
+#: four times); the double C has no such branch. About 120 s of CPU over the 12 float files.
+SIZE = ("misra-size", "*_f32.c", ("-D__OPTIMIZE_SIZE__",))
 
 
-def command(files: list[Path], include: Path) -> list[str]:
+def command(files: list[Path], include: Path, defines: tuple[str, ...] = ()) -> list[str]:
     """cppcheck with its MISRA addon. ``UNUSEDFUNCTION_ONLY=1`` makes cppcheck skip its own checkers
     (bounds, null pointers, ...; cppcheck 2.10's lib/cppcheck.cpp, CppCheck::checkNormalTokens, ticket
     10648), whose findings this test never reads: the addon works on the dump, which is written
     before them, so its findings are the same, and the run takes about a quarter less CPU (420 s
     against 552 s over the 24 files, one at a time)."""
     cppcheck = shutil.which("cppcheck") or "cppcheck"
-    flags = ["--addon=misra", "--std=c99", "--max-configs=1", "-q", f"-I{include}"]
+    flags = ["--addon=misra", "--std=c99", "--max-configs=1", "-q", f"-I{include}", *defines]
     return ["env", "UNUSEDFUNCTION_ONLY=1", cppcheck, *flags, *map(str, files)]
 
 
-def _prepare() -> tuple[list[str], Path]:
+#: Each background check: its name, the files of generated/c it covers, the macros it defines.
+CHECKS = ((NAME, "*.c", ()), SIZE)
+
+
+def _prepare(name: str, pattern: str, defines: tuple[str, ...]) -> tuple[list[str], Path]:
     """cppcheck writes its .dump and .ctu-info files beside the sources, so it checks a copy of
     generated/c (in the session's background folder, removed with it), never the folder itself."""
-    copy = background.work_dir(NAME) / "c"
+    copy = background.work_dir(name) / "c"
     shutil.copytree(GENERATED_C, copy)
-    return command(sorted(copy.glob("*.c")), copy), copy
+    return command(sorted(copy.glob(pattern)), copy, defines), copy
 
 
 def start_in_background() -> None:
     """Called by conftest.py when this file's tests are collected (once per session)."""
     if shutil.which("cppcheck"):
-        background.start(NAME, _prepare)
+        for check in CHECKS:
+            background.start(check[0], functools.partial(_prepare, *check))
 
 
 def findings(output: str) -> list[tuple[str, int, str]]:
     return [(m["file"], int(m["line"]), m["rule"]) for m in FINDING.finditer(output)]
 
 
-def test_generated_c_has_no_misra_findings_but_the_documented_deviations():
+def _assert_only_deviations(name: str, pattern: str) -> None:
+    """The background check ``name`` ran on every file of ``pattern`` and found only deviations."""
     require_tool("cppcheck", "cppcheck")
     start_in_background()
-    status, output = background.result(NAME)
+    status, output = background.result(name)
     assert status == 0, output
     found = findings(output)
     checked = {Path(f).name for f, _, _ in found}
-    missing = {p.name for p in GENERATED_C.glob("*.c")} - checked
+    missing = {p.name for p in GENERATED_C.glob(pattern)} - checked
     assert not missing, f"files with no finding at all (each has 12.1 findings): not checked? {sorted(missing)}"
     others = [f for f in found if f[2] not in DEVIATIONS]
     assert not others, f"{len(others)} findings of rules that are not deviations, e.g. {others[:5]}"
     unparsed = [ln for ln in output.splitlines() if "misra" in ln and not FINDING.match(ln)]
     assert not unparsed, unparsed[:5]
+
+
+def test_generated_c_has_no_misra_findings_but_the_documented_deviations():
+    _assert_only_deviations(NAME, "*.c")
+
+
+def test_the_float_c_compiled_for_size_has_no_misra_findings_but_the_documented_deviations():
+    _assert_only_deviations(SIZE[0], SIZE[1])
 
 
 def test_a_seeded_violation_is_found(tmp_path):
