@@ -173,20 +173,23 @@ def build(
 # -- inputs ------------------------------------------------------------------------------------------
 
 
-#: Floating-point arithmetic instructions of x86-64 (SSE and AVX, FMA included): scalar (``ss``,
-#: ``sd``) and packed, several entries in one instruction (``ps``, ``pd``).
-_ARITHMETIC = re.compile(r"v?(?:add|sub|mul|div|sqrt|f[n]?m(?:add|sub)\d*)(s|p)[sd]")
+#: Floating-point add, subtract, multiply, divide, square root and FMA instructions of x86-64 (SSE and
+#: AVX): scalar (``ss``, ``sd``) and packed, several entries in one instruction (``ps``, ``pd``).
+#: Negation and abs (``xorps``, ``andps`` with a sign mask), min and max are not counted.
+_ARITHMETIC = re.compile(r"v?(?:addsub|add|sub|mul|div|sqrt|h(?:add|sub)|f[n]?m(?:addsub|subadd|add|sub)\d*)(s|p)[sd]")
 
 
 def code_profile(library: Path, symbol: str) -> dict[str, int]:
     """What the compiler made of one function of the built harness (``objdump -d`` of the symbol):
-    its instructions, and how many of them are scalar and how many packed floating-point arithmetic
-    (gcc's SLP vectorizer packs neighbouring statements that do the same operation)."""
+    its instructions, and how many of them are scalar and how many packed arithmetic of
+    :data:`_ARITHMETIC` (gcc's SLP vectorizer packs neighbouring statements that do the same operation)."""
     out = subprocess.run(
         ["objdump", "-d", "--no-show-raw-insn", f"--disassemble={symbol}", str(library)],
         capture_output=True, text=True, check=True,
     ).stdout  # fmt: skip
     mnemonics = [m[1] for m in re.finditer(r"^\s+[0-9a-f]+:\s+(\S+)", out, re.MULTILINE)]
+    if not mnemonics:
+        raise RuntimeError(f"bench: no function {symbol} in {library}")
     kinds = [k[1] for k in map(_ARITHMETIC.fullmatch, mnemonics) if k]
     return {"instructions": len(mnemonics), "scalar": kinds.count("s"), "packed": kinds.count("p")}
 

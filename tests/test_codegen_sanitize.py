@@ -117,7 +117,7 @@ BUILDS = [
 ]  # fmt: skip
 
 
-@pytest.mark.parametrize("precision, compiler, package, level", BUILDS, ids=["-".join(b[:2] + b[3:]) for b in BUILDS])
+@pytest.mark.parametrize("precision, compiler, package, level", BUILDS, ids=[f"{b[0]}-{b[1]}{b[3]}" for b in BUILDS])
 def test_sanitizers_stay_silent_on_extreme_inputs(tmp_path, compiler, package, precision, level):
     cc = require_tool(compiler, package)
     driver = tmp_path / "driver.c"

@@ -74,8 +74,22 @@ def findings(output: str) -> list[tuple[str, int, str]]:
     return [(m["file"], int(m["line"]), m["rule"]) for m in FINDING.finditer(output)]
 
 
+def _size_branches(path: Path) -> list[range]:
+    """The lines of a file's ``#if defined(__OPTIMIZE_SIZE__)`` branches, up to their ``#else``."""
+    out, start = [], None
+    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if line.startswith("#if defined(__OPTIMIZE_SIZE__)"):
+            start = number
+        elif start is not None and line.startswith("#else"):
+            out.append(range(start, number))
+            start = None
+    return out
+
+
 def _assert_only_deviations(name: str, pattern: str) -> None:
-    """The background check ``name`` ran on every file of ``pattern`` and found only deviations."""
+    """The background check ``name`` ran on every file of ``pattern`` and found only deviations;
+    in the configuration it checks: every float file has findings (12.1, in rk4's four calls of f)
+    inside its size branches when __OPTIMIZE_SIZE__ is defined, and none there when it is not."""
     require_tool("cppcheck", "cppcheck")
     start_in_background()
     status, output = background.result(name)
@@ -88,6 +102,12 @@ def _assert_only_deviations(name: str, pattern: str) -> None:
     assert not others, f"{len(others)} findings of rules that are not deviations, e.g. {others[:5]}"
     unparsed = [ln for ln in output.splitlines() if "misra" in ln and not FINDING.match(ln)]
     assert not unparsed, unparsed[:5]
+    sized = name == SIZE[0]
+    for path in sorted(GENERATED_C.glob("*_f32.c")):
+        branches = _size_branches(path)
+        assert branches, f"{path.name} has no size branch"
+        inside = [line for f, line, _ in found if Path(f).name == path.name and any(line in b for b in branches)]
+        assert bool(inside) == sized, f"{name}: {len(inside)} findings in {path.name}'s size branches"
 
 
 def test_generated_c_has_no_misra_findings_but_the_documented_deviations():
