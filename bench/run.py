@@ -44,7 +44,7 @@ from bench.sources import BENCHED
 from derive import casadi_backend as cb
 from derive.airframes import builtin_airframe
 from derive.codegen import C_TARGETS, c_ops
-from derive.functions import jacobian_pattern
+from derive.functions import by_name
 from derive.physics import build_model
 from derive.reference import DT, assert_close, reference
 
@@ -178,8 +178,8 @@ def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Pat
         },
         "floor_calls": len(sources.trig_calls(model.rhs)),
         # A's and B's entries, and how many of them are structural non-zeros (what jacobians_sparse writes)
-        "entries": model.nx * (model.nx + model.nu),
-        "nnz": sum(len(index) for index in jacobian_pattern(model).values()),
+        **{key: sum(a.size(model) for a in by_name(fn).output_arrays())
+           for key, fn in (("entries", "jacobians"), ("nnz", "jacobians_sparse"))},
         "targets": {
             t.precision: {"hoist_step": t.hoist_step, "zero_fill_loop": t.zero_fill_loop} for t in C_TARGETS
         },

@@ -16,6 +16,7 @@ import re
 import shutil
 import subprocess
 from pathlib import Path
+from typing import NamedTuple
 
 import background
 from conftest import GENERATED_C, ROOT, require_tool
@@ -34,10 +35,22 @@ FINDING = re.compile(
     re.MULTILINE,
 )
 NAME = "misra"
-#: The float C's size configuration, checked too: gcc and clang define ``__OPTIMIZE_SIZE__`` at -Os,
-#: where the float file takes its other branches (loops clearing the Jacobians' zeros, rk4 calling f
-#: four times); the double C has no such branch. About 120 s of CPU over the 12 float files.
-SIZE = ("misra-size", "*_f32.c", ("-D__OPTIMIZE_SIZE__",))
+
+
+class Check(NamedTuple):
+    """One background check: its name, the files of generated/c it covers, the macros it defines."""
+
+    name: str
+    pattern: str
+    defines: tuple[str, ...] = ()
+
+
+#: Every file in its default configuration, and the float C's size configuration: gcc and clang
+#: define ``__OPTIMIZE_SIZE__`` at -Os, where the float file takes its other branches (loops clearing
+#: the Jacobians' zeros, rk4 calling f four times); the double C has no such branch. The second is
+#: about 120 s of CPU over the 12 float files.
+DEFAULT = Check(NAME, "*.c")
+SIZE = Check("misra-size", "*_f32.c", ("-D__OPTIMIZE_SIZE__",))
 
 
 def command(files: list[Path], include: Path, defines: tuple[str, ...] = ()) -> list[str]:
@@ -51,23 +64,19 @@ def command(files: list[Path], include: Path, defines: tuple[str, ...] = ()) -> 
     return ["env", "UNUSEDFUNCTION_ONLY=1", cppcheck, *flags, *map(str, files)]
 
 
-#: Each background check: its name, the files of generated/c it covers, the macros it defines.
-CHECKS = ((NAME, "*.c", ()), SIZE)
-
-
-def _prepare(name: str, pattern: str, defines: tuple[str, ...]) -> tuple[list[str], Path]:
+def _prepare(check: Check) -> tuple[list[str], Path]:
     """cppcheck writes its .dump and .ctu-info files beside the sources, so it checks a copy of
     generated/c (in the session's background folder, removed with it), never the folder itself."""
-    copy = background.work_dir(name) / "c"
+    copy = background.work_dir(check.name) / "c"
     shutil.copytree(GENERATED_C, copy)
-    return command(sorted(copy.glob(pattern)), copy, defines), copy
+    return command(sorted(copy.glob(check.pattern)), copy, check.defines), copy
 
 
 def start_in_background() -> None:
     """Called by conftest.py when this file's tests are collected (once per session)."""
     if shutil.which("cppcheck"):
-        for check in CHECKS:
-            background.start(check[0], functools.partial(_prepare, *check))
+        for check in (DEFAULT, SIZE):
+            background.start(check.name, functools.partial(_prepare, check))
 
 
 def findings(output: str) -> list[tuple[str, int, str]]:
@@ -86,36 +95,36 @@ def _size_branches(path: Path) -> list[range]:
     return out
 
 
-def _assert_only_deviations(name: str, pattern: str) -> None:
-    """The background check ``name`` ran on every file of ``pattern`` and found only deviations;
+def _assert_only_deviations(check: Check) -> None:
+    """The background ``check`` ran on every file of its pattern and found only deviations;
     in the configuration it checks: every float file has findings (12.1, in rk4's four calls of f)
     inside its size branches when __OPTIMIZE_SIZE__ is defined, and none there when it is not."""
     require_tool("cppcheck", "cppcheck")
     start_in_background()
-    status, output = background.result(name)
+    status, output = background.result(check.name)
     assert status == 0, output
     found = findings(output)
     checked = {Path(f).name for f, _, _ in found}
-    missing = {p.name for p in GENERATED_C.glob(pattern)} - checked
+    missing = {p.name for p in GENERATED_C.glob(check.pattern)} - checked
     assert not missing, f"files with no finding at all (each has 12.1 findings): not checked? {sorted(missing)}"
     others = [f for f in found if f[2] not in DEVIATIONS]
     assert not others, f"{len(others)} findings of rules that are not deviations, e.g. {others[:5]}"
     unparsed = [ln for ln in output.splitlines() if "misra" in ln and not FINDING.match(ln)]
     assert not unparsed, unparsed[:5]
-    sized = name == SIZE[0]
+    sized = "-D__OPTIMIZE_SIZE__" in check.defines
     for path in sorted(GENERATED_C.glob("*_f32.c")):
         branches = _size_branches(path)
         assert branches, f"{path.name} has no size branch"
         inside = [line for f, line, _ in found if Path(f).name == path.name and any(line in b for b in branches)]
-        assert bool(inside) == sized, f"{name}: {len(inside)} findings in {path.name}'s size branches"
+        assert bool(inside) == sized, f"{check.name}: {len(inside)} findings in {path.name}'s size branches"
 
 
 def test_generated_c_has_no_misra_findings_but_the_documented_deviations():
-    _assert_only_deviations(NAME, "*.c")
+    _assert_only_deviations(DEFAULT)
 
 
 def test_the_float_c_compiled_for_size_has_no_misra_findings_but_the_documented_deviations():
-    _assert_only_deviations(SIZE[0], SIZE[1])
+    _assert_only_deviations(SIZE)
 
 
 def test_a_seeded_violation_is_found(tmp_path):
