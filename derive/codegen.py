@@ -149,13 +149,39 @@ def _c_params(model: Model, fn: Function) -> list[dict]:
     return ins + outs
 
 
+def _sunk(printed: Printed) -> list[list[int]]:
+    """Which temporaries to define just before each output entry: those it reads, not defined before
+    it, with what they read, in their order (CSE's order puts every temporary after what it reads).
+
+    A temporary defined where it is first needed lives shorter than one defined with all the others
+    at the top: fewer values held across the stores, fewer spills to the stack.
+    """
+    defined: set[int] = set()
+    out = []
+    for roots in printed.output_uses:
+        stack, found = list(roots), set()
+        while stack:
+            i = stack.pop()
+            if i not in defined and i not in found:
+                found.add(i)
+                stack.extend(printed.temp_uses[i])
+        defined |= found
+        out.append(sorted(found))
+    return out
+
+
 def _c_body(printed: Printed, ctype: str, sizes: dict[str, str], zero_fill_loop: bool) -> dict:
-    """Loads, temporaries, stores; with ``zero_fill_loop``, the arrays to clear in a loop first."""
+    """Loads, temporaries, stores; with ``zero_fill_loop``, the arrays to clear in a loop first.
+    Each temporary is defined just before the first store that needs it (:func:`_sunk`)."""
     cleared = [a for a in sizes if zero_fill_loop and printed.zero_count(a) > _ZERO_FILL_MIN]
+    temps = [(ctype, name, e) for name, e in printed.temps]
+    before = _sunk(printed)
     return {
         "loads": printed.loads,
-        "temps": [(ctype, name, e) for name, e in printed.temps],
-        "stores": [(a, i, e, a in cleared and e == printed.zero) for a, i, e in printed.outputs],
+        "stores": [
+            (a, i, e, a in cleared and e == printed.zero, [temps[t] for t in ts])
+            for (a, i, e), ts in zip(printed.outputs, before, strict=True)
+        ],
         "cleared": [(a, sizes[a]) for a in cleared],
         "zero": printed.zero,
     }
@@ -171,7 +197,7 @@ def _c_functions(model: Model, target: CTarget, printed: PrintedFile) -> list[di
         sizes = {a.name: _c_size(model, a) for a in fn.output_arrays()}
         entry = {
             "name": f"{fname}_{fn.name}", "storage": "", "only_if": "", "small": None, "doc": _doc(model, fn, fn.doc), "ops": printed.ops[fn.name],
-            "params": _c_params(model, fn), "unused": [], "loads": (), "temps": [], "stores": [], "cleared": [],
+            "params": _c_params(model, fn), "unused": [], "loads": (), "stores": [], "cleared": [],
         }  # fmt: skip
         if isinstance(body, Printed):
             used = {array for _, array, _ in body.loads}
@@ -260,7 +286,7 @@ def _sincos_near(name: str, target: CTarget, literals: dict) -> dict:
     suffix = "f" if target.precision == "float" else ""
     real = lambda n: {"const": False, "name": n, "size": ""}
     return {
-        "name": name, "storage": "static inline ", "small": None, "shape": "sincos near", "unused": [], "loads": (), "temps": [],
+        "name": name, "storage": "static inline ", "small": None, "shape": "sincos near", "unused": [], "loads": (),
         "stores": [], "cleared": [],
         "ops": f"{_sincos_ops(target.precision)} (or sin{suffix} and cos{suffix})",
         "doc": (f"sc = the sine and cosine of a + d, from s = sin a and co = cos a: for |d| <= {number(NEAR_ANGLE)} by "

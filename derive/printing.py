@@ -364,6 +364,8 @@ class Printed:
     outputs: tuple[tuple[str, int, str], ...]  # (array, index, expression), zeros included
     ops: int
     zero: str  # how the printer writes 0 (structural zeros in ``outputs`` are exactly this text)
+    temp_uses: tuple[tuple[int, ...], ...] = ()  # per temporary, the earlier temporaries it reads
+    output_uses: tuple[tuple[int, ...], ...] = ()  # per output entry, the temporaries it reads
 
     def zero_count(self, array: str) -> int:
         return sum(1 for a, _, e in self.outputs if a == array and e == self.zero)
@@ -422,7 +424,11 @@ def _printed(model: Model, k: Kernel, printer: CodePrinter, names: dict) -> Prin
     loads = tuple(sorted((names[s] for s in used if s in names), key=load_order))
     temps = tuple((str(s), printer.doprint(e)) for s, e in k.temps)
     outs = tuple((a, i, printer.doprint(e) if e != 0 else zero) for a, i, e in k.outputs)
-    return Printed(loads, temps, outs, k.ops, zero)
+    index = {s: i for i, (s, _) in enumerate(k.temps)}
+    uses = lambda e: tuple(sorted(index[s] for s in e.free_symbols if s in index))
+    return Printed(
+        loads, temps, outs, k.ops, zero, tuple(uses(e) for _, e in k.temps), tuple(uses(e) for _, _, e in k.outputs)
+    )
 
 
 def _stage_kernel(model: Model) -> Kernel:
