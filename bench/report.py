@@ -96,6 +96,18 @@ def _sparse_note(dense: float, sparse: float | None, c: dict) -> dict:
     return {"sparse": _ns(sparse), "dense": _ns(dense), "nnz": c["nnz"], "entries": c["entries"]}
 
 
+def _level_note(c: dict, timed: dict, precision: str, sf_key: str, level: str) -> dict:
+    """Above -O2, the jacobians note compares with -O2: ours' and SymForce's ns there, and how many
+    instructions gcc made of ours at each level (none at -O2, or from a run without the profiles)."""
+    ours, here = (r.get("code", {}).get(f"ours/{precision}/jacobians") for r in (c, timed))
+    if level == "-O2" or not ours or not here:
+        return {}
+    return {
+        "o2_ours": _ns(_timing(c, "ours", precision, "jacobians")), "o2_sf": _ns(_timing(c, sf_key, precision, "jacobians")),
+        "o2_instructions": ours["instructions"], "instructions": here["instructions"], "level": level,
+    }  # fmt: skip
+
+
 def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> list[dict]:
     """The C targets of one model, precision and optimization level (``c``: the model's -O2 results,
     for the op counts; ``timed``: its timings at ``level``); the floor one at -O2 only (the floor's own
@@ -121,6 +133,7 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
         sympy=_ns(m("jacobians", "sympy")), floor=_ns(floor_j) if floor_j else "", zero_fill=decided["zero_fill_loop"],
         ours_beyond=_ns(m("jacobians") - (floor_j or 0)), sf_beyond=_ns(sf - (floor_j or 0)),
         **_sparse_note(m("jacobians"), m("jacobians_sparse"), c),
+        **_level_note(c, timed, precision, sf_key, level),
     ))  # fmt: skip
     sparse, sf_sparse = m("jacobians_sparse"), m("jacobians_sparse", "symforce")
     if sparse is not None and sf_sparse is not None:
@@ -130,10 +143,13 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
         ))  # fmt: skip
     f, jac, fj = m("f"), m("jacobians"), m("f_and_jacobians")
     r = fj / (f + jac)
+    counts = [ops["ours"][precision][fn] for fn in ("f", "jacobians", "f_and_jacobians")]
+    op_ratio = f"{int(counts[2]) / (int(counts[0]) + int(counts[1])):.2f}" if all(n.isdigit() for n in counts) else ""
     out.append(_target(
         "f_and_jacobians", where, r, 0.8, f"{_ns(fj)} / ({_ns(f)} + {_ns(jac)}) ns = {r:.2f}", extra=_ns(fj - jac),
         f=_ns(f), floor=_ns(floor_f) if floor_f else "",
         shared=f"{(f + jac - (floor_f or 0)) / (f + jac):.2f}", free_f=f"{jac / (f + jac):.2f}",
+        ops=counts, op_ratio=op_ratio,
     ))  # fmt: skip
     sf, rk4 = m("rk4", "symforce"), m("rk4")
     casadi = _best_other(timed, precision, "rk4", ("casadi", "casadi_cse"))

@@ -167,12 +167,15 @@ def _sunk(printed: Printed) -> list[list[int]]:
                 stack.extend(printed.temp_uses[i])
         defined |= found
         out.append(sorted(found))
+    if len(defined) != len(printed.temps):  # CSE made a temporary no output reads: a printer bug
+        raise ValueError(f"{len(printed.temps) - len(defined)} temporaries that no output entry reads")
     return out
 
 
 def _c_body(printed: Printed, ctype: str, sizes: dict[str, str], zero_fill_loop: bool) -> dict:
-    """Loads, temporaries, stores; with ``zero_fill_loop``, the arrays to clear in a loop first.
-    Each temporary is defined just before the first store that needs it (:func:`_sunk`)."""
+    """Loads, then the stores, each after the temporaries it is the first to need (:func:`_sunk`);
+    with ``zero_fill_loop``, the arrays to clear in a loop first. A structural zero reads no
+    temporary, so leaving out the cleared zeros (at -Os) leaves every temporary defined."""
     cleared = [a for a in sizes if zero_fill_loop and printed.zero_count(a) > _ZERO_FILL_MIN]
     temps = [(ctype, name, e) for name, e in printed.temps]
     before = _sunk(printed)

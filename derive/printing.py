@@ -364,8 +364,8 @@ class Printed:
     outputs: tuple[tuple[str, int, str], ...]  # (array, index, expression), zeros included
     ops: int
     zero: str  # how the printer writes 0 (structural zeros in ``outputs`` are exactly this text)
-    temp_uses: tuple[tuple[int, ...], ...] = ()  # per temporary, the earlier temporaries it reads
-    output_uses: tuple[tuple[int, ...], ...] = ()  # per output entry, the temporaries it reads
+    temp_uses: tuple[tuple[int, ...], ...]  # per temporary, the earlier temporaries it reads
+    output_uses: tuple[tuple[int, ...], ...]  # per output entry, the temporaries it reads
 
     def zero_count(self, array: str) -> int:
         return sum(1 for a, _, e in self.outputs if a == array and e == self.zero)
@@ -426,9 +426,8 @@ def _printed(model: Model, k: Kernel, printer: CodePrinter, names: dict) -> Prin
     outs = tuple((a, i, printer.doprint(e) if e != 0 else zero) for a, i, e in k.outputs)
     index = {s: i for i, (s, _) in enumerate(k.temps)}
     uses = lambda e: tuple(sorted(index[s] for s in e.free_symbols if s in index))
-    return Printed(
-        loads, temps, outs, k.ops, zero, tuple(uses(e) for _, e in k.temps), tuple(uses(e) for _, _, e in k.outputs)
-    )
+    temp_uses, output_uses = tuple(uses(e) for _, e in k.temps), tuple(uses(e) for _, _, e in k.outputs)
+    return Printed(loads, temps, outs, k.ops, zero, temp_uses, output_uses)
 
 
 def _stage_kernel(model: Model) -> Kernel:
