@@ -15,7 +15,7 @@ from derive.render import environment
 __all__ = ["markdown"]
 
 TEMPLATE = "bench/benchmarks.md.j2"
-ORDER = ("ours", "sympy", "casadi", "casadi_cse", "symforce", "symforce_cm", "floor", "empty")
+ORDER = ("ours", "sympy", "casadi", "casadi_cse", "symforce", "symforce_cm", "floor", "stores", "empty")
 OTHERS = ("sympy", "casadi", "casadi_cse", "symforce", "symforce_cm")  # "best other" (not the floor)
 SHORT = {
     "sympy": "SymPy", "casadi": "CasADi", "casadi_cse": "CasADi cse", "symforce": "SymForce",
@@ -96,6 +96,17 @@ def _sparse_note(dense: float, sparse: float | None, c: dict) -> dict:
     return {"sparse": _ns(sparse), "dense": _ns(dense), "nnz": c["nnz"], "entries": c["entries"]}
 
 
+def _stores_note(ours: float, other: float, stores: float | None, limit: float) -> dict:
+    """What ours and the other spend beyond the store floor (the sin/cos calls and one store per
+    entry), and what ours could spend there to meet ``limit`` x the other (none in an older run)."""
+    if stores is None:
+        return {}
+    return {
+        "stores": _ns(stores), "ours_beyond_stores": _ns(ours - stores), "other_beyond_stores": _ns(other - stores),
+        "needed_beyond_stores": _ns(limit * other - stores),
+    }  # fmt: skip
+
+
 def _level_note(c: dict, timed: dict, precision: str, sf_key: str, level: str) -> dict:
     """Above -O2, the jacobians note compares with -O2: ours' and SymForce's ns there, and how many
     instructions gcc made of ours at each level (none at -O2, or from a run without the profiles)."""
@@ -134,6 +145,7 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
         ours_beyond=_ns(m("jacobians") - (floor_j or 0)), sf_beyond=_ns(sf - (floor_j or 0)),
         **_sparse_note(m("jacobians"), m("jacobians_sparse"), c),
         **_level_note(c, timed, precision, sf_key, level),
+        **_stores_note(m("jacobians"), sf, m("jacobians", "stores"), 0.9),
     ))  # fmt: skip
     sparse, sf_sparse = m("jacobians_sparse"), m("jacobians_sparse", "symforce")
     if sparse is not None and sf_sparse is not None:
@@ -167,6 +179,7 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
             zero_fill=decided["zero_fill_loop"], ours_ops=ops["ours"][precision]["jacobians"],
             sympy_ops=ops["sympy"].get("jacobians", ""),
             **{key: timed.get("code", {}).get(f"{key}/{precision}/jacobians") for key in ("ours", "sympy")},
+            **_stores_note(m("jacobians"), plain, m("jacobians", "stores"), 1.0),
         ))  # fmt: skip
     return out
 

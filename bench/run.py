@@ -148,6 +148,7 @@ def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Pat
         impls += [sources.symforce_source(model, precision, entry, cm) for cm in (False, True)]
         floor = sources.floor_source(model, precision)
         impls += [floor] if floor else []
+        impls.append(sources.stores_source(model, precision))
         impls.append(sources.empty_source(precision))
     started = time.perf_counter()
     library = cbench.build(model, impls, build / name / cbench.level_folder(level), level=level)
@@ -159,7 +160,7 @@ def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Pat
         for fn in BENCHED:
             if fn.name not in impl.symbols:
                 continue
-            if impl.key not in ("floor", "empty"):
+            if impl.key not in ("floor", "stores", "empty"):
                 errors[f"{impl.key}/{impl.precision}/{fn.name}"] = harness.check(impl, fn, CHECK_ROWS)
             cases.append(cbench.Case(impl, fn.name))
     print(f"bench: {name}: {len(errors)} implementation/function pairs agree with the reference", flush=True)

@@ -40,6 +40,7 @@ __all__ = [
     "eigen_view",
     "empty_source",
     "floor_source",
+    "stores_source",
     "symforce_source",
     "sympy_source",
     "trig_calls",
@@ -352,6 +353,45 @@ def floor_source(model: Model, precision: str) -> Impl | None:
     label = f"floor: only the sin/cos calls ({len(trig_calls(model.rhs))} in f)"
     symbols = {fn.name: _symbol(prefix, model, fn) for fn in BENCHED}
     return Impl("floor", label, precision, symbols, [(f"{prefix}_{model.name}.c", "\n".join(text), "c")])
+
+
+def stores_source(model: Model, precision: str) -> Impl:
+    """The sin/cos calls and one store per output entry, in index order, and nothing else: the floor
+    under any implementation that writes the outputs densely as ours does (every structural zero
+    stored as 0, every constant as itself, every other entry as one of the sin/cos results or, for a
+    model without any, of the state's entries, in turn). The step functions are left out."""
+    prefix, t, printer = _prefix("stores", precision), CTYPE[precision], _printer(precision)
+    suffix = "" if precision == "double" else "f"
+    local = {s: sp.Symbol(f"a{k}") for k, s in enumerate(model.x)}
+    text = [f"/* The sin/cos calls and the stores of {model.name}, {precision}. Built by bench/run.py. */"]
+    text += ["#include <math.h>", ""]
+    symbols = {}
+    for fn in BENCHED:
+        if fn.step:
+            continue
+        matrices = fn.matrices(model)
+        trig = trig_calls([e for m in matrices for e in m])
+        values = [f"s{i}" for i in range(len(trig))] or [str(local[x]) for x in model.x]
+        used = set().union(*[c.free_symbols for c in trig]) & set(local) if trig else set(local)
+        body = [f"    const {t} {local[x]} = x[{k}];" for k, x in enumerate(model.x) if x in used]
+        body += [
+            f"    const {t} s{i} = {type(c).__name__}{suffix}({printer.doprint(c.args[0].xreplace(local))});"
+            for i, c in enumerate(trig)
+        ]
+        turn = 0
+        for array, matrix in zip(fn.outputs, matrices, strict=True):
+            for k, e in enumerate(matrix):
+                if e.is_number:
+                    body.append(f"    {array}[{k}] = {printer.doprint(sp.Float(e) if e else sp.Float(0))};")
+                else:
+                    body.append(f"    {array}[{k}] = {values[turn % len(values)]};")
+                    turn += 1
+        name = _symbol(prefix, model, fn)
+        symbols[fn.name] = name
+        unused = " ".join(f"(void){a};" for a in fn.inputs[1:])
+        text += [c_signature(fn, name, precision), "{", *body, f"    {unused}", "}", ""]
+    label = "floor: " + ("the sin/cos calls and " if trig_calls(model.rhs) else "") + "one store per output entry"
+    return Impl("stores", label, precision, symbols, [(f"{prefix}_{model.name}.c", "\n".join(text), "c")])
 
 
 def empty_source(precision: str) -> Impl:
