@@ -96,14 +96,17 @@ def _sparse_note(dense: float, sparse: float | None, c: dict) -> dict:
     return {"sparse": _ns(sparse), "dense": _ns(dense), "nnz": c["nnz"], "entries": c["entries"]}
 
 
-def _stores_note(ours: float, other: float, stores: float | None, limit: float) -> dict:
-    """What ours and the other spend beyond the store floor (the sin/cos calls and one store per
-    entry), and what ours could spend there to meet ``limit`` x the other (none in an older run)."""
+def _stores_note(ours: float, other: float, stores: float | None, limit: float, trig: bool) -> dict:
+    """What ours and the other spend beyond the store floor (the sin/cos calls, if the model has
+    any, and one store per entry), and what ours could spend there to meet ``limit`` x the other
+    (none in an older run)."""
     if stores is None:
         return {}
     return {
         "stores": _ns(stores), "ours_beyond_stores": _ns(ours - stores), "other_beyond_stores": _ns(other - stores),
-        "needed_beyond_stores": _ns(limit * other - stores),
+        "needed_beyond_stores": _ns(limit * other - stores) if limit * other > stores else "",
+        "stores_what": ("The sin/cos calls and one store per entry of A and B alone take" if trig
+                        else "One store per entry of A and B alone takes"),
     }  # fmt: skip
 
 
@@ -145,7 +148,7 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
         ours_beyond=_ns(m("jacobians") - (floor_j or 0)), sf_beyond=_ns(sf - (floor_j or 0)),
         **_sparse_note(m("jacobians"), m("jacobians_sparse"), c),
         **_level_note(c, timed, precision, sf_key, level),
-        **_stores_note(m("jacobians"), sf, m("jacobians", "stores"), 0.9),
+        **_stores_note(m("jacobians"), sf, m("jacobians", "stores"), 0.9, floor_j is not None),
     ))  # fmt: skip
     sparse, sf_sparse = m("jacobians_sparse"), m("jacobians_sparse", "symforce")
     if sparse is not None and sf_sparse is not None:
@@ -179,7 +182,7 @@ def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> l
             zero_fill=decided["zero_fill_loop"], ours_ops=ops["ours"][precision]["jacobians"],
             sympy_ops=ops["sympy"].get("jacobians", ""),
             **{key: timed.get("code", {}).get(f"{key}/{precision}/jacobians") for key in ("ours", "sympy")},
-            **_stores_note(m("jacobians"), plain, m("jacobians", "stores"), 1.0),
+            **_stores_note(m("jacobians"), plain, m("jacobians", "stores"), 1.0, floor_j is not None),
         ))  # fmt: skip
     return out
 
