@@ -304,6 +304,31 @@ def trig_calls(exprs) -> list[sp.Expr]:
     return sorted(atoms, key=sp.default_sort_key)
 
 
+def _locals(model: Model) -> dict[sp.Symbol, sp.Symbol]:
+    """The state's entries as the locals ``a0``, ``a1``, ... of the floors."""
+    return {s: sp.Symbol(f"a{k}") for k, s in enumerate(model.x)}
+
+
+def _loads(model: Model, precision: str, states: set[sp.Symbol]) -> list[str]:
+    """``states`` into locals first: a store to the output could alias x and force a reload of an
+    argument between sin and cos, which would keep gcc from pairing them into one sincos."""
+    local = _locals(model)
+    return [f"    const {CTYPE[precision]} {local[s]} = x[{k}];" for k, s in enumerate(model.x) if s in states]
+
+
+def _trig_call(model: Model, precision: str, c: sp.Expr, shift: str = "") -> str:
+    """``sin(a3)`` or ``sinf(a3 + h)``: one sin/cos call on the locals of :func:`_locals`."""
+    suffix = "" if precision == "double" else "f"
+    return f"{type(c).__name__}{suffix}({_printer(precision).doprint(c.args[0].xreplace(_locals(model)))}{shift})"
+
+
+def _trig_values(model: Model, precision: str, trig: list[sp.Expr], states: set[sp.Symbol] = frozenset()) -> list[str]:
+    """The loads of the arguments of ``trig`` (and of ``states``) and one local ``s<i>`` per call."""
+    args = set().union(*[c.free_symbols for c in trig]) | set(states)
+    calls = [f"    const {CTYPE[precision]} s{i} = {_trig_call(model, precision, c)};" for i, c in enumerate(trig)]
+    return _loads(model, precision, args) + calls
+
+
 def floor_source(model: Model, precision: str) -> Impl | None:
     """Only the model's sin/cos calls (None for a model without any): the floor under f and friends.
 
@@ -313,19 +338,7 @@ def floor_source(model: Model, precision: str) -> Impl | None:
     """
     if not trig_calls(model.rhs):
         return None
-    prefix, t, printer = _prefix("floor", precision), CTYPE[precision], _printer(precision)
-    suffix = "" if precision == "double" else "f"
-    local = {s: sp.Symbol(f"a{k}") for k, s in enumerate(model.x)}
-
-    def loads(trig: list[sp.Expr]) -> list[str]:
-        """Arguments into locals first: a store to the output could alias x and force a reload of the
-        argument between sin and cos, which would keep gcc from pairing them into one sincos."""
-        used = sorted(set().union(*[c.free_symbols for c in trig]) & set(local), key=lambda s: str(local[s]))
-        return [f"    const {t} {local[s]} = x[{list(model.x).index(s)}];" for s in used]
-
-    def call(c: sp.Expr, shift: str = "") -> str:
-        return f"{type(c).__name__}{suffix}({printer.doprint(c.args[0].xreplace(local))}{shift})"
-
+    prefix, t = _prefix("floor", precision), CTYPE[precision]
     text = [
         f"/* Only the sin/cos calls of {model.name}, {precision}. Built by bench/run.py. */",
         "#include <math.h>",
@@ -337,17 +350,17 @@ def floor_source(model: Model, precision: str) -> Impl | None:
         if fn.step:
             trig = trig_calls(model.rhs)
             body = [
-                *loads(trig),
+                *_loads(model, precision, set().union(*[c.free_symbols for c in trig])),
                 f"    {t} acc = 0;",
                 "    for (int s = 0; s < 4; ++s) {",
                 f"        const {t} h = dt*acc;",
             ]
-            body += [f"        const {t} s{i} = {call(c, ' + h')};" for i, c in enumerate(trig)]
+            body += [f"        const {t} s{i} = {_trig_call(model, precision, c, ' + h')};" for i, c in enumerate(trig)]
             body += ["        acc = " + " + ".join(f"s{i}" for i in range(len(trig))) + ";", "    }"]
             body += [f"    {fn.outputs[0]}[0] = acc;"]
         else:
             trig = trig_calls([e for m in fn.matrices(model) for e in m])
-            body = loads(trig) + [f"    const {t} s{i} = {call(c)};" for i, c in enumerate(trig)]
+            body = _trig_values(model, precision, trig)
             body += [f"    {fn.outputs[0]}[{i}] = s{i};" for i in range(len(trig))]
         text += ["{", *body, f"    {unused}", "}", ""]
     label = f"floor: only the sin/cos calls ({len(trig_calls(model.rhs))} in f)"
@@ -360,9 +373,7 @@ def stores_source(model: Model, precision: str) -> Impl:
     under any implementation that writes the outputs densely as ours does (every structural zero
     stored as 0, every constant as itself, every other entry as one of the sin/cos results or, for a
     model without any, of the state's entries, in turn). The step functions are left out."""
-    prefix, t, printer = _prefix("stores", precision), CTYPE[precision], _printer(precision)
-    suffix = "" if precision == "double" else "f"
-    local = {s: sp.Symbol(f"a{k}") for k, s in enumerate(model.x)}
+    prefix, printer, local = _prefix("stores", precision), _printer(precision), _locals(model)
     text = [f"/* The sin/cos calls and the stores of {model.name}, {precision}. Built by bench/run.py. */"]
     text += ["#include <math.h>", ""]
     symbols = {}
@@ -371,25 +382,19 @@ def stores_source(model: Model, precision: str) -> Impl:
             continue
         matrices = fn.matrices(model)
         trig = trig_calls([e for m in matrices for e in m])
+        body = _trig_values(model, precision, trig, set() if trig else set(model.x))
         values = [f"s{i}" for i in range(len(trig))] or [str(local[x]) for x in model.x]
-        used = set().union(*[c.free_symbols for c in trig]) & set(local) if trig else set(local)
-        body = [f"    const {t} {local[x]} = x[{k}];" for k, x in enumerate(model.x) if x in used]
-        body += [
-            f"    const {t} s{i} = {type(c).__name__}{suffix}({printer.doprint(c.args[0].xreplace(local))});"
-            for i, c in enumerate(trig)
-        ]
         turn = 0
         for array, matrix in zip(fn.outputs, matrices, strict=True):
             for k, e in enumerate(matrix):
                 if e.is_number:
-                    body.append(f"    {array}[{k}] = {printer.doprint(sp.Float(e) if e else sp.Float(0))};")
+                    body.append(f"    {array}[{k}] = {printer.doprint(sp.Float(e))};")
                 else:
                     body.append(f"    {array}[{k}] = {values[turn % len(values)]};")
                     turn += 1
-        name = _symbol(prefix, model, fn)
-        symbols[fn.name] = name
+        symbols[fn.name] = _symbol(prefix, model, fn)
         unused = " ".join(f"(void){a};" for a in fn.inputs[1:])
-        text += [c_signature(fn, name, precision), "{", *body, f"    {unused}", "}", ""]
+        text += [c_signature(fn, symbols[fn.name], precision), "{", *body, f"    {unused}", "}", ""]
     label = "floor: " + ("the sin/cos calls and " if trig_calls(model.rhs) else "") + "one store per output entry"
     return Impl("stores", label, precision, symbols, [(f"{prefix}_{model.name}.c", "\n".join(text), "c")])
 
