@@ -11,6 +11,7 @@ from functools import cache
 from derive import options, physics
 from derive.airframes import DEFAULT_AIRFRAME
 from derive.model import Model
+from derive.wording import did_you_mean, shown
 
 __all__ = ["ALL_MODELS", "BASE_MODELS", "DC_AIRFRAME", "REAL_WORLD", "build", "custom", "default_airframe"]
 
@@ -40,12 +41,30 @@ def build(name: str) -> Model:
         return options.real_world(physics.build_model(base), chosen, name)
     if name in BASE_MODELS:
         return physics.build_model(name)
-    raise ValueError(f"unknown model {name!r}; choose from {', '.join(ALL_MODELS)}")
+    raise ValueError(f"unknown model {shown(name)}{did_you_mean(name, ALL_MODELS)}; choose from {', '.join(ALL_MODELS)}")
 
 
 def custom(base: str, chosen: tuple[str, ...]) -> Model:
-    """A base model with any of the options of :mod:`derive.options`, named ``<base>_<option>_...``."""
+    """A base model with any of the options of :mod:`derive.options`, named ``<base>_<option>_...``.
+
+    Raises
+    ------
+    ValueError
+        For a base that is not one of :data:`BASE_MODELS`, an option that is not one of
+        :data:`derive.options.OPTIONS` (the message names it and the known ones), or no option.
+    """
     if base not in BASE_MODELS:
-        raise ValueError(f"options apply to the base models {', '.join(BASE_MODELS)}, not {base!r}")
+        raise ValueError(
+            f"options apply to the base models {', '.join(BASE_MODELS)}, not {shown(base)}"
+            f"{did_you_mean(base, BASE_MODELS)}"
+        )
+    unknown = [o for o in chosen if o not in options.OPTIONS]
+    if unknown:
+        raise ValueError(
+            f"unknown option {shown(unknown[0])}{did_you_mean(unknown[0], options.OPTIONS)}; "
+            f"the options are {', '.join(options.OPTIONS)}"
+        )
+    if not chosen:
+        raise ValueError(f"no options given for {base}: choose from {', '.join(options.OPTIONS)}")
     ordered = tuple(o for o in options.OPTIONS if o in chosen)
     return options.real_world(physics.build_model(base), ordered, "_".join((base, *ordered)))

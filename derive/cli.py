@@ -38,6 +38,7 @@ from derive.options import OPTIONS
 from derive.physics import MODEL_NAMES, build_model
 from derive.render import Output
 from derive.sim.errors import ScenarioError, SimulationError
+from derive.wording import did_you_mean
 
 __all__ = [
     "UsageError",
@@ -125,9 +126,9 @@ def resolve_airframe(spec: str) -> Airframe:
     path = Path(spec)
     if path.exists():
         return load_airframe(path)
-    hint = f"; did you mean {spec.lower()!r}? (names are lower case)" if spec.lower() in AIRFRAMES else ""
     raise AirframeError(
-        f"{spec}: no such parameter file, and not a built-in airframe (the built-in ones are {names}){hint}"
+        f"{spec}: no such parameter file, and not a built-in airframe{did_you_mean(spec, AIRFRAMES)} "
+        f"(the built-in ones are {names})"
     )
 
 

@@ -69,10 +69,10 @@ BAD_FILES = [
     ("unknown key", toml_text(extra_lines='mass2 = { value = 1, unit = "kg", source = "t" }\n'), r"parameters\.mass2: unknown parameter"),
     ("not finite", toml_text({"d": '{ value = nan, unit = "N m s^2", source = "t" }'}), r"parameters\.d: value must be finite"),
     ("infinite", toml_text({"l": '{ value = inf, unit = "m", source = "t" }'}), r"parameters\.l: value must be finite"),
-    ("unknown unit", toml_text({"l": '{ value = 0.23, unit = "furlong", source = "t" }'}), r"parameters\.l: unknown unit 'furlong'"),
-    ("wrong dimension", toml_text({"Ixx": '{ value = 0.0075, unit = "kg", source = "t" }'}), r"parameters\.Ixx: unit 'kg' is a mass, but Ixx is a moment of inertia"),
-    ("missing unit", toml_text({"g": '{ value = 9.81, source = "t" }'}), r"parameters\.g: missing field 'unit'"),
-    ("missing source", toml_text({"g": '{ value = 9.81, unit = "m/s^2" }'}), r"parameters\.g: missing field 'source'"),
+    ("unknown unit", toml_text({"l": '{ value = 0.23, unit = "furlong", source = "t" }'}), r'parameters\.l: unknown unit "furlong"; a length takes "m", "cm", "mm"'),
+    ("wrong dimension", toml_text({"Ixx": '{ value = 0.0075, unit = "kg", source = "t" }'}), r'parameters\.Ixx: unit "kg" is a mass, but Ixx is a moment of inertia'),
+    ("missing unit", toml_text({"g": '{ value = 9.81, source = "t" }'}), r'parameters\.g: missing field "unit"'),
+    ("missing source", toml_text({"g": '{ value = 9.81, unit = "m/s^2" }'}), r'parameters\.g: missing field "source"'),
     ("empty source", toml_text({"g": '{ value = 9.81, unit = "m/s^2", source = " " }'}), r"parameters\.g: source must be a non-empty string"),
     ("value is text", toml_text({"m": '{ value = "heavy", unit = "kg", source = "t" }'}), r"parameters\.m: value must be a number"),
     ("value is boolean", toml_text({"m": '{ value = true, unit = "kg", source = "t" }'}), r"parameters\.m: value must be a number"),
@@ -129,15 +129,14 @@ BAD_AIRFRAME_FILES = {
     "thrust_coefficient_1e300.toml": r"parameters\.b: 1e\+300 N s\^2 is outside the plausible range 1e-12 to 10 N s\^2",
     "hover_out_of_reach.toml": r"parameters m, g and b give the hover rotor speed sqrt\(m g / \(4 b\)\) = 1\.566e\+08 rad/s, outside the plausible range 1 to 100000 rad/s",
     "zero_gravity.toml": r"parameters\.g: must be positive, got 0",
-    "description_table.toml": r"description must be a string, e\.g\. description = \"\.\.\.\", got dict \{'a': 1\}",
-    "name_number.toml": r"name must be a non-empty string, e\.g\. name = \"\.\.\.\", got int 42",
+    "description_table.toml": r"description must be a string, e\.g\. description = \"\.\.\.\", got the table \{ a = 1 \}",
+    "name_number.toml": r"name must be a non-empty string, e\.g\. name = \"\.\.\.\", got the integer 42",
     "parameters_array.toml": r"parameters must be a table \(\[parameters\] followed by lines such as m = \{ value",
     "empty.toml": r"no keys at all \(the file is empty or only comments\); a parameter file needs name = \"\.\.\.\" and a \[parameters\] table with m, l, Ixx",
     "only_comments.toml": r"no keys at all \(the file is empty or only comments\)",
-    "byte_order_mark.toml": r"starts with a UTF-8 byte-order mark, which TOML does not allow; save the file as UTF-8 without BOM",
     "latin1.toml": r"not UTF-8 text \(invalid start byte\); TOML files are UTF-8",
     "mass_huge_integer.toml": r"parameters\.m: 10{400} is too large for a floating-point number",
-    "name_comment_terminator.toml": r"name 'x \*/ int oops; /\*' contains '\*/'; it is copied into comments of the generated C",
+    "name_comment_terminator.toml": r"name \"x \*/ int oops; /\*\" contains '\*/'; it is copied into comments of the generated C",
     "motor_unknown_key.toml": r"motor\.torque: unknown parameter; \[motor\] holds \['tau_m', 'Omega_min', 'Omega_max'\]",
 }  # fmt: skip
 
@@ -156,6 +155,13 @@ def test_bad_airframe_file_is_rejected_with_its_message(name):
     assert re.search(BAD_AIRFRAME_FILES[name], message), message
 
 
+def test_a_file_with_a_utf8_byte_order_mark_loads_as_without_it():
+    """Windows editors start UTF-8 files with EF BB BF; the file is the built-in OS4 with one."""
+    path = Path(__file__).resolve().parent / "data" / "byte_order_mark_airframe.toml"
+    assert path.read_bytes().startswith(b"\xef\xbb\xbf")
+    assert load_airframe(path).values == builtin_airframe("os4").values
+
+
 def test_the_hover_speed_in_the_message_is_the_closed_form():
     # hover_out_of_reach.toml: m = 1e4 kg, g = 9.81 m/s^2, b = 1e-12 N s^2.
     assert f"{math.sqrt(1e4 * 9.81 / (4 * 1e-12)):.4g}" == "1.566e+08"
@@ -169,7 +175,7 @@ def test_the_hover_speed_in_the_message_is_the_closed_form():
         (lambda: parse_airframe(None, "here"), r"here: expected a TOML document \(a dict of name, description, parameters\), got NoneType"),
         (lambda: load_airframe(""), r"the path of the parameter file is empty; give a TOML file, or load a built-in airframe os4, bresciani, ferry_tutorial"),
         (lambda: load_airframe("OS4"), r"OS4: no such parameter file \(the built-in airframes os4, bresciani, ferry_tutorial are loaded with builtin_airframe\(name\)\)"),
-        (lambda: builtin_airframe("OS4"), r"unknown built-in airframe 'OS4'; choose from \('os4', 'bresciani', 'ferry_tutorial'\)"),
+        (lambda: builtin_airframe("OS4"), r'unknown built-in airframe "OS4" \(did you mean "os4"\? names are case-sensitive\); choose from os4, bresciani, ferry_tutorial'),
     ],
     ids=["load None", "load int", "parse None", "load empty path", "load a name", "builtin wrong case"],
 )  # fmt: skip

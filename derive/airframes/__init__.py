@@ -25,6 +25,7 @@ from importlib import resources
 from pathlib import Path
 
 from derive.params import HOVER_SPEED_RANGE, NARROWED_BY_SECTION, OPTION_SECTIONS, PARAMS, Parameter
+from derive.wording import did_you_mean, shown, toml_type
 
 __all__ = [
     "AIRFRAMES",
@@ -97,7 +98,7 @@ class Airframe:
             if name == key:
                 return value
         known = names + [name for name, _, _ in self.options]
-        raise KeyError(f"airframe {self.name!r} has no parameter {key!r}; it has {known}")
+        raise KeyError(f"airframe {shown(self.name)} has no parameter {shown(key)}; it has {known}")
 
     def source(self, key: str) -> str:
         """Where the value of ``key`` comes from."""
@@ -121,7 +122,7 @@ class Airframe:
             except KeyError:
                 section = next((s for s, ps in OPTION_SECTIONS.items() if q.name in {p.name for p in ps}), None)
                 raise AirframeError(
-                    f"airframe {self.name!r} has no value for {q.name}: the model needs the "
+                    f"airframe {shown(self.name)} has no value for {q.name}: the model needs the "
                     f"[{section}] section ({', '.join(p.name for p in OPTION_SECTIONS.get(section, ()))})"
                 ) from None
         return tuple(out)
@@ -145,11 +146,11 @@ def _check_range(where: str, spec: Parameter, value: object, unit: str, si: floa
         pass  # a bias: either sign
     elif spec.may_be_zero:
         if si < 0:
-            raise AirframeError(f"{where}: must not be negative, got {value!r}")
+            raise AirframeError(f"{where}: must not be negative, got {shown(value)}")
     elif si <= 0:
-        raise AirframeError(f"{where}: must be positive, got {value!r}")
+        raise AirframeError(f"{where}: must be positive, got {shown(value)}")
     if si != 0 and not spec.low <= si <= spec.high:
-        given = f"{value!r} {unit}" + ("" if unit == spec.unit else f" = {si:g} {spec.unit}")
+        given = f"{shown(value)} {unit}" + ("" if unit == spec.unit else f" = {si:g} {spec.unit}")
         raise AirframeError(
             f"{where}: {given} is outside the plausible range {_plain(spec.low)} to {_plain(spec.high)} "
             f"{spec.unit} ({spec.reason}); check the value and its unit"
@@ -159,39 +160,39 @@ def _check_range(where: str, spec: Parameter, value: object, unit: str, si: floa
 def parse_entry(where: str, spec: Parameter, entry: object) -> tuple[float, str]:
     """One ``{ value, unit, source }`` entry of parameter ``spec`` -> (SI value, source); ``where`` names it."""
     if not isinstance(entry, dict):
-        raise AirframeError(f"{where}: expected a table {{ value, unit, source }}, got {entry!r}")
+        raise AirframeError(f"{where}: expected a table {{ value, unit, source }}, got {shown(entry)}")
     for f in _ENTRY_FIELDS:
         if f not in entry:
-            raise AirframeError(f"{where}: missing field {f!r}")
+            raise AirframeError(f"{where}: missing field {shown(f)}")
     unknown = sorted(set(entry) - set(_ENTRY_FIELDS))
     if unknown:
         raise AirframeError(f"{where}: unknown field(s) {unknown}; allowed are {list(_ENTRY_FIELDS)}")
     value, unit, source = entry["value"], entry["unit"], entry["source"]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise AirframeError(f"{where}: value must be a number, got {value!r}")
+        raise AirframeError(f"{where}: value must be a number, got {shown(value)}")
     try:
         value_float = float(value)
     except OverflowError:  # an integer beyond the float range
         raise AirframeError(f"{where}: {value} is too large for a floating-point number") from None
     if not math.isfinite(value_float):
-        raise AirframeError(f"{where}: value must be finite, got {value!r}")
+        raise AirframeError(f"{where}: value must be finite, got {shown(value)}")
     if not isinstance(source, str) or not source.strip():
         raise AirframeError(f"{where}: source must be a non-empty string naming where the value comes from")
     dim = spec.dimension
     if not isinstance(unit, str):
-        raise AirframeError(f"{where}: unit must be a string, got {unit!r}")
+        raise AirframeError(f"{where}: unit must be a string, got {shown(unit)}")
     if unit not in _UNITS[dim]:
         other = _dimension_of(unit)
-        accepted = ", ".join(repr(u) for u in _UNITS[dim])
+        accepted = ", ".join(shown(u) for u in _UNITS[dim])
         if other is None:
-            raise AirframeError(f"{where}: unknown unit {unit!r}; a {dim} takes {accepted}")
-        raise AirframeError(f"{where}: unit {unit!r} is a {other}, but {spec.name} is a {dim} ({accepted})")
+            raise AirframeError(f"{where}: unknown unit {shown(unit)}; a {dim} takes {accepted}")
+        raise AirframeError(f"{where}: unit {shown(unit)} is a {other}, but {spec.name} is a {dim} ({accepted})")
     try:
         si = float(value) * _UNITS[dim][unit]
     except OverflowError:  # an integer too large for a float
         si = math.inf
     if not math.isfinite(si):
-        raise AirframeError(f"{where}: {value!r} {unit} overflows to infinity when converted to SI units")
+        raise AirframeError(f"{where}: {shown(value)} {unit} overflows to infinity when converted to SI units")
     _check_range(where, spec, value, unit, si)
     return si, source
 
@@ -219,20 +220,20 @@ def _check_hover(origin: str, frame: Airframe) -> None:
 def _text(origin: str, data: dict, key: str, required: bool) -> str:
     if key not in data:
         if required:
-            raise AirframeError(f"{origin}: missing top-level key {key!r}")
+            raise AirframeError(f"{origin}: missing top-level key {shown(key)}")
         return ""
     value = data[key]
     if not isinstance(value, str) or (required and not value.strip()):
         kind = "a non-empty string" if required else "a string"
         raise AirframeError(
-            f"{origin}: {key} must be {kind}, e.g. {key} = \"...\", got {type(value).__name__} {value!r}"
+            f"{origin}: {key} must be {kind}, e.g. {key} = \"...\", got the {toml_type(value)} {shown(value)}"
         )
     # The name and description go into comments and docstrings of the generated C and Python.
     bad = [c for c in ("*/", '"""', "\\") if c in value] + (["a line break"] if "\n" in value or "\r" in value else [])
     if bad or not value.isprintable():
         what = ", ".join(repr(b) if b != "a line break" else b for b in bad) or "a non-printable character"
         raise AirframeError(
-            f"{origin}: {key} {value!r} contains {what}; it is copied into comments of the generated C and "
+            f"{origin}: {key} {shown(value)} contains {what}; it is copied into comments of the generated C and "
             "Python, so it must be one printable line without */, triple quotes or backslashes"
         )
     return value
@@ -349,11 +350,7 @@ def load_airframe(path: str | os.PathLike[str]) -> Airframe:
         ) from None
     except OSError as exc:
         raise AirframeError(f"{path}: cannot read the parameter file ({exc.strerror})") from None
-    if raw.startswith(b"\xef\xbb\xbf"):
-        raise AirframeError(
-            f"{path}: starts with a UTF-8 byte-order mark, which TOML does not allow; "
-            "save the file as UTF-8 without BOM"
-        )
+    raw = raw.removeprefix(b"\xef\xbb\xbf")  # a byte-order mark, as Windows editors write: not part of the TOML
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -378,7 +375,9 @@ def builtin_airframe(name: str = DEFAULT_AIRFRAME) -> Airframe:
         For a name that is not one of :data:`AIRFRAMES`.
     """
     if name not in AIRFRAMES:
-        raise AirframeError(f"unknown built-in airframe {name!r}; choose from {AIRFRAMES}")
+        raise AirframeError(
+            f"unknown built-in airframe {shown(name)}{did_you_mean(name, AIRFRAMES)}; choose from {_builtin_names()}"
+        )
     ref = resources.files(__name__).joinpath(f"{name}.toml")
     with resources.as_file(ref) as path:
         frame = load_airframe(path)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from derive.wording import shown
+
 __all__ = ["table_type"]
 
 
@@ -17,10 +19,10 @@ def table_type(cfg: object, where: str, types: Mapping[str, object], what: str =
         table, no ``type`` key, or an unknown one (the message lists the known ones).
     """
     if not isinstance(cfg, Mapping):
-        raise ValueError(f"{where}: expected a table with a 'type', got {cfg!r}")  # noqa: TRY004
+        raise ValueError(f"{where}: expected a table with a 'type', got {shown(cfg)}")  # noqa: TRY004
     if "type" not in cfg:
         raise ValueError(f"{where}: missing key 'type'; choose one of {', '.join(types)}")
     kind = cfg["type"]
     if kind not in types:
-        raise ValueError(f"{where}.type: unknown {what} {kind!r}; choose one of {', '.join(types)}")
+        raise ValueError(f"{where}.type: unknown {what} {shown(kind)}; choose one of {', '.join(types)}")
     return kind

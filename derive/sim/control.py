@@ -45,6 +45,7 @@ from derive.options import LIPO_OCV
 from derive.sim.config import table_type
 from derive.sim.plant import command_names, parameter_matrix
 from derive.sim.run import euler_from_quaternion
+from derive.wording import shown
 
 __all__ = [
     "BRYSON_SCALES",
@@ -160,7 +161,7 @@ def _positive(where: str, value: object) -> float:
         or not math.isfinite(value)
         or value <= 0
     ):
-        raise ValueError(f"{where} must be a positive number, got {value!r}")
+        raise ValueError(f"{where} must be a positive number, got {shown(value)}")
     return float(value)
 
 
@@ -201,6 +202,10 @@ class OpenLoop:
             raise ValueError(
                 f"OpenLoop: commands of shape {value.shape} do not fit {self._shape} (vehicles, commands)"
             ) from None
+
+    def unread(self, axes: Sequence[str]) -> dict[str, str]:
+        """The reference axes among ``axes`` this controller ignores, each with why: all of them."""
+        return {axis: "an open-loop controller reads no reference" for axis in axes}
 
     def update(self, t: float, signals: Signals, reference: Reference) -> np.ndarray:
         if self._shape is None:
@@ -330,9 +335,9 @@ class Loop:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-                raise ValueError(f"Loop: {f.name} must be a number, got {value!r}")
+                raise ValueError(f"Loop: {f.name} must be a number, got {shown(value)}")
             if value < 0:
-                raise ValueError(f"Loop: {f.name} must not be negative, got {value!r}")
+                raise ValueError(f"Loop: {f.name} must not be negative, got {shown(value)}")
 
     def pid(
         self, dt: float, n: int, limits: tuple[np.ndarray | float, np.ndarray | float] | None = None
@@ -390,17 +395,17 @@ class PIDGains:
     def __post_init__(self) -> None:
         if self.attitude_mode not in ATTITUDE_MODES:
             raise ValueError(
-                f"PIDGains: attitude_mode must be one of {ATTITUDE_MODES}, got {self.attitude_mode!r}"
+                f"PIDGains: attitude_mode must be one of {ATTITUDE_MODES}, got {shown(self.attitude_mode)}"
             )
         if self.yaw_mode not in YAW_MODES:
-            raise ValueError(f"PIDGains: yaw_mode must be one of {YAW_MODES}, got {self.yaw_mode!r}")
+            raise ValueError(f"PIDGains: yaw_mode must be one of {YAW_MODES}, got {shown(self.yaw_mode)}")
         if not isinstance(self.feed_forward, bool):
-            message = f"PIDGains: feed_forward must be true or false, got {self.feed_forward!r}"
+            message = f"PIDGains: feed_forward must be true or false, got {shown(self.feed_forward)}"
             raise ValueError(message)  # noqa: TRY004 (see _positive)
         if not 0 < self.max_tilt < math.pi / 2:
-            raise ValueError(f"PIDGains: max_tilt must lie in (0, pi/2) rad, got {self.max_tilt!r}")
+            raise ValueError(f"PIDGains: max_tilt must lie in (0, pi/2) rad, got {shown(self.max_tilt)}")
         if not 0 < self.min_cos_tilt <= 1:
-            raise ValueError(f"PIDGains: min_cos_tilt must lie in (0, 1], got {self.min_cos_tilt!r}")
+            raise ValueError(f"PIDGains: min_cos_tilt must lie in (0, 1], got {shown(self.min_cos_tilt)}")
 
     @classmethod
     def loop_names(cls) -> tuple[str, ...]:
@@ -582,6 +587,22 @@ class CascadedPID:
             **{name: getattr(g, name).pid(dt, n) for name in PIDGains.loop_names() if name != "altitude"},
             "position_y": g.position.pid(dt, n),
         }
+
+    def unread(self, axes: Sequence[str]) -> dict[str, str]:
+        """The reference axes among ``axes`` that :meth:`update` ignores, each with why: the yaw axis
+        of the other yaw mode, and ``phi``, ``theta`` while ``X`` or ``Y`` is set (the position loop
+        then makes the attitude setpoints)."""
+        yaw = "psi" if self.gains.yaw_mode == "angle" else "psi_rate"
+        reads = ("X", "Y", "Z", "phi", "theta", yaw)
+        why = {}
+        for axis in axes:
+            if axis not in reads:
+                why[axis] = (
+                    f"this PID controller reads {', '.join(reads)} (yaw_mode = {shown(self.gains.yaw_mode)})"
+                )
+            elif axis in ("phi", "theta") and ("X" in axes or "Y" in axes):
+                why[axis] = "the position loop sets the attitude while X or Y is given; give one or the other"
+        return why
 
     def _attitude_setpoints(
         self, signals: Signals, reference: Reference, psi: np.ndarray
@@ -1114,6 +1135,10 @@ class LQR:
         self.Q, self.R, self.scales, self.soc = Q, R, scales, soc
         self.design: LQRDesign | None = None
 
+    def unread(self, axes: Sequence[str]) -> dict[str, str]:
+        """The reference axes among ``axes`` that :meth:`update` ignores: all but X, Y, Z and psi."""
+        return {a: "the LQR controller reads X, Y, Z, psi" for a in axes if a not in (*_POSITION, "psi")}
+
     def reset(self, plant: PlantLike) -> None:
         model = plant.model
         if tuple(plant.command_names) != command_names(model):
@@ -1197,7 +1222,7 @@ _CONFIG_KEYS = {
 
 def _gains_from_config(preset: PIDGains, table: object) -> PIDGains:
     if not isinstance(table, Mapping):
-        raise ValueError(f"controller.gains: expected a table, got {table!r}")  # noqa: TRY004
+        raise ValueError(f"controller.gains: expected a table, got {shown(table)}")  # noqa: TRY004
     loops, settings = (
         PIDGains.loop_names(),
         [f.name for f in fields(PIDGains) if f.name not in PIDGains.loop_names()],
@@ -1207,7 +1232,7 @@ def _gains_from_config(preset: PIDGains, table: object) -> PIDGains:
         where = f"controller.gains.{key}"
         if key in loops:
             if not isinstance(value, Mapping):
-                raise ValueError(f"{where}: expected a table like {{ kp = 1.0, ki = 0.1 }}, got {value!r}")
+                raise ValueError(f"{where}: expected a table like {{ kp = 1.0, ki = 0.1 }}, got {shown(value)}")
             allowed = [f.name for f in fields(Loop)]
             unknown = [k for k in value if k not in allowed]
             if unknown:
@@ -1257,7 +1282,7 @@ def from_config(cfg: Mapping[str, object]) -> Controller:
     unknown = [k for k in cfg if k not in _CONFIG_KEYS[kind]]
     if unknown:
         raise ValueError(
-            f"controller: unknown key(s) {', '.join(map(repr, unknown))} for type {kind!r}; "
+            f"controller: unknown key(s) {', '.join(map(repr, unknown))} for type {shown(kind)}; "
             f"its keys are {', '.join(_CONFIG_KEYS[kind])}"
         )
     rate = _positive("controller.rate", cfg.get("rate", 500.0))
@@ -1265,7 +1290,7 @@ def from_config(cfg: Mapping[str, object]) -> Controller:
         preset = cfg.get("preset", "default")
         if preset not in PRESETS:
             raise ValueError(
-                f"controller.preset: unknown preset {preset!r}; choose one of {', '.join(PRESETS)}"
+                f"controller.preset: unknown preset {shown(preset)}; choose one of {', '.join(PRESETS)}"
             )
         gains = _gains_from_config(PRESETS[preset], cfg.get("gains", {}))
         limit = cfg.get("current_limit")
@@ -1278,19 +1303,19 @@ def from_config(cfg: Mapping[str, object]) -> Controller:
                 values = cfg[key]
                 if not isinstance(values, Sequence) or not values or isinstance(values, str):
                     raise ValueError(
-                        f"controller.{key}: expected the diagonal as a list of numbers, got {values!r}"
+                        f"controller.{key}: expected the diagonal as a list of numbers, got {shown(values)}"
                     )
                 weights[key] = np.diag([_positive(f"controller.{key}[{k}]", v) for k, v in enumerate(values)])
         scales = cfg.get("scales")
         if scales is not None:
             if not isinstance(scales, Mapping):
                 raise ValueError(
-                    f"controller.scales: expected a table over {', '.join(BRYSON_SCALES)}, got {scales!r}"
+                    f"controller.scales: expected a table over {', '.join(BRYSON_SCALES)}, got {shown(scales)}"
                 )
             for key, value in scales.items():
                 if key not in BRYSON_SCALES:
                     raise ValueError(
-                        f"controller.scales: unknown scale {key!r}; the scales are {', '.join(BRYSON_SCALES)}"
+                        f"controller.scales: unknown scale {shown(key)}; the scales are {', '.join(BRYSON_SCALES)}"
                     )
                 _positive(f"controller.scales.{key}", value)
         soc = _positive("controller.soc", cfg.get("soc", 1.0))
@@ -1301,8 +1326,8 @@ def from_config(cfg: Mapping[str, object]) -> Controller:
         )
     commands = cfg["commands"]
     if isinstance(commands, str) or not isinstance(commands, Sequence):
-        raise ValueError(f"controller.commands: expected a list of numbers, got {commands!r}")  # noqa: TRY004
+        raise ValueError(f"controller.commands: expected a list of numbers, got {shown(commands)}")  # noqa: TRY004
     for k, value in enumerate(commands):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"controller.commands[{k}]: expected a finite number, got {value!r}")
+            raise ValueError(f"controller.commands[{k}]: expected a finite number, got {shown(value)}")
     return OpenLoop(commands, rate)

@@ -28,6 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from derive.sim.config import table_type
+from derive.wording import shown
 
 __all__ = [
     "AXES",
@@ -57,9 +58,9 @@ Signal = Callable[[float], "float | np.ndarray"]
 def _finite(where: str, value: object) -> float:
     """``value`` as a float; ValueError unless it is a finite int or float (not a bool)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{where} must be a number, got {value!r}")  # noqa: TRY004
+        raise ValueError(f"{where} must be a number, got {shown(value)}")  # noqa: TRY004
     if not math.isfinite(value):
-        raise ValueError(f"{where} must be finite, got {value!r}")
+        raise ValueError(f"{where} must be finite, got {shown(value)}")
     return float(value)
 
 
@@ -103,7 +104,7 @@ class Pulses:
         checked: list[tuple[float, float, float]] = []
         for k, plateau in enumerate(plateaus):
             if isinstance(plateau, (str, bytes)) or not isinstance(plateau, Sequence) or len(plateau) != 3:
-                raise ValueError(f"Pulses: plateau {k} must be [start, end, value], got {plateau!r}")
+                raise ValueError(f"Pulses: plateau {k} must be [start, end, value], got {shown(plateau)}")
             start, end, value = (
                 _finite(f"Pulses: plateau {k} {what}", v)
                 for what, v in zip(("start", "end", "value"), plateau)
@@ -162,11 +163,11 @@ class Waypoints:
     def __init__(self, times: Sequence[float], values: Sequence[float], interpolation: str = "hold") -> None:
         if interpolation not in self.INTERPOLATIONS:
             raise ValueError(
-                f"Waypoints: interpolation must be one of {self.INTERPOLATIONS}, got {interpolation!r}"
+                f"Waypoints: interpolation must be one of {self.INTERPOLATIONS}, got {shown(interpolation)}"
             )
         for what, seq in (("times", times), ("values", values)):
             if isinstance(seq, (str, bytes)) or not isinstance(seq, Sequence):
-                raise ValueError(f"Waypoints: {what} must be a list of numbers, got {seq!r}")  # noqa: TRY004
+                raise ValueError(f"Waypoints: {what} must be a list of numbers, got {shown(seq)}")  # noqa: TRY004
         if len(times) == 0:
             raise ValueError("Waypoints: needs at least one waypoint; times is empty")
         if len(times) != len(values):
@@ -201,7 +202,7 @@ class Setpoints:
     def __init__(self, signals: Mapping[str, Signal | float]) -> None:
         unknown = [axis for axis in signals if axis not in AXES]
         if unknown:
-            raise ValueError(f"Setpoints: unknown axis {unknown[0]!r}; the axes are {', '.join(AXES)}")
+            raise ValueError(f"Setpoints: unknown axis {shown(unknown[0])}; the axes are {', '.join(AXES)}")
         self.signals: dict[str, Signal] = {
             axis: signal if callable(signal) else Constant(signal) for axis, signal in signals.items()
         }
@@ -213,7 +214,7 @@ class Setpoints:
         return axis in self.signals
 
     def __repr__(self) -> str:
-        return f"Setpoints({self.signals!r})"
+        return f"Setpoints({shown(self.signals)})"
 
 
 # -- the TOML form ----------------------------------------------------------------------------
@@ -233,7 +234,7 @@ def _signal_from_entry(axis: str, entry: object) -> Signal:
     if isinstance(entry, (int, float)) and not isinstance(entry, bool):
         return Constant(_finite(where, entry))
     if not isinstance(entry, Mapping):
-        message = f"{where}: expected a number or a table with a 'type', got {entry!r}"
+        message = f"{where}: expected a number or a table with a 'type', got {shown(entry)}"
         raise ValueError(message)  # noqa: TRY004 (see _finite)
     kind = table_type(entry, where, SIGNAL_TYPES)
     cls, required, optional = SIGNAL_TYPES[kind]
@@ -265,8 +266,8 @@ def from_config(cfg: Mapping[str, object]) -> Setpoints:
         ``reference.<axis>``.
     """
     if not isinstance(cfg, Mapping):
-        raise ValueError(f"reference: expected a table of axis = signal entries, got {cfg!r}")  # noqa: TRY004
+        raise ValueError(f"reference: expected a table of axis = signal entries, got {shown(cfg)}")  # noqa: TRY004
     for axis in cfg:
         if axis not in AXES:
-            raise ValueError(f"reference: unknown axis {axis!r}; the axes are {', '.join(AXES)}")
+            raise ValueError(f"reference: unknown axis {shown(axis)}; the axes are {', '.join(AXES)}")
     return Setpoints({axis: _signal_from_entry(axis, entry) for axis, entry in cfg.items()})

@@ -50,12 +50,14 @@ import numpy as np
 from derive import catalog
 from derive.airframes import Airframe, AirframeError, builtin_airframe, load_airframe, parse_entry
 from derive.model import Model
+from derive.options import OPTIONS
 from derive.params import OPTION_SECTIONS, PARAMS
 from derive.sim import control, references, sensors, wind
 from derive.sim.errors import ScenarioError
 from derive.sim.plant import Plant
 from derive.sim.result import Result, write_csv
 from derive.sim.run import simulate
+from derive.wording import did_you_mean, shown
 
 __all__ = [
     "SCENARIOS", "Scenario", "ScenarioError", "load_scenario", "parse_scenario", "run", "scenario_path", "write_csv",
@@ -89,7 +91,10 @@ def scenario_path(name_or_path: str | Path) -> Path:
         return path
     if str(name_or_path) in SCENARIOS:
         return Path(str(_scenario_folder() / f"{name_or_path}.toml"))
-    raise ScenarioError(f"{name_or_path}: no such file, and no shipped scenario of that name ({', '.join(SCENARIOS)})")
+    raise ScenarioError(
+        f"{name_or_path}: no such file, and no shipped scenario of that name"
+        f"{did_you_mean(str(name_or_path), SCENARIOS)} (the shipped ones are {', '.join(SCENARIOS)})"
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,15 +173,17 @@ def _checked(origin: str, key: str, make):
     except ScenarioError:
         raise
     except (ValueError, KeyError, TypeError) as exc:
-        message = exc.args[0] if exc.args else str(exc)
-        raise ScenarioError(f"{origin}: [{key}] {message}") from None
+        message = str(exc.args[0] if exc.args else exc)
+        # "controller.rate: ..." names its key already; "[controller] unknown ..." needs the table
+        named = message.startswith((f"{key}.", f"{key}:", f"{key} "))
+        raise ScenarioError(f"{origin}: {message}" if named else f"{origin}: [{key}] {message}") from None
 
 
 def _number(origin: str, key: str, value: object, *, positive: bool = True) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{origin}: {key} must be a finite number, got {value!r}")
+        raise ScenarioError(f"{origin}: {key} must be a finite number, got {shown(value)}")
     if positive and value <= 0:
-        raise ScenarioError(f"{origin}: {key} must be positive, got {value!r}")
+        raise ScenarioError(f"{origin}: {key} must be positive, got {shown(value)}")
     return float(value)
 
 
@@ -187,7 +194,10 @@ def _table(origin: str, data: Mapping, key: str, allowed: tuple[str, ...] | None
     if allowed is not None:
         unknown = sorted(set(table) - set(allowed))
         if unknown:
-            raise ScenarioError(f"{origin}: {key}.{unknown[0]}: unknown key; [{key}] takes {', '.join(allowed)}")
+            raise ScenarioError(
+                f"{origin}: {key}.{unknown[0]}: unknown key{did_you_mean(unknown[0], allowed)}; "
+                f"[{key}] takes {', '.join(allowed)}"
+            )
     return table
 
 
@@ -196,9 +206,20 @@ def _model(origin: str, data: Mapping) -> Model:
         raise ScenarioError(f"{origin}: missing key 'model' (one of {', '.join(catalog.ALL_MODELS)})")
     name, chosen = data["model"], data.get("options", [])
     if not isinstance(name, str):
-        raise ScenarioError(f"{origin}: model must be a model name (a string), got {name!r}")
+        raise ScenarioError(f"{origin}: model must be a model name (a string), got {shown(name)}")
     if not isinstance(chosen, list) or not all(isinstance(o, str) for o in chosen):
-        raise ScenarioError(f"{origin}: options must be a list of option names, got {chosen!r}")
+        raise ScenarioError(f"{origin}: options must be a list of option names, got {shown(chosen)}")
+    unknown = [o for o in chosen if o not in OPTIONS]
+    if unknown:
+        raise ScenarioError(
+            f"{origin}: options: unknown option {shown(unknown[0])}{did_you_mean(unknown[0], OPTIONS)}; "
+            f"the options are {', '.join(OPTIONS)}"
+        )
+    if chosen and name not in catalog.BASE_MODELS:
+        raise ScenarioError(
+            f"{origin}: options: apply to the base models {', '.join(catalog.BASE_MODELS)}, not {shown(name)}"
+            + (f" (a built-in model with its own options: {catalog.REAL_WORLD[name][1]})" if name in catalog.REAL_WORLD else "")
+        )
     try:
         if chosen:
             return catalog.custom(name, tuple(chosen))
@@ -210,7 +231,7 @@ def _model(origin: str, data: Mapping) -> Model:
 def _airframe(origin: str, data: Mapping, model: Model, folder: Path) -> Airframe:
     name = data.get("airframe", catalog.default_airframe(model.name))
     if not isinstance(name, str):
-        raise ScenarioError(f"{origin}: airframe must be a built-in airframe's name or a file, got {name!r}")
+        raise ScenarioError(f"{origin}: airframe must be a built-in airframe's name or a file, got {shown(name)}")
     try:
         if name.endswith(".toml"):
             return load_airframe(folder / name)
@@ -226,7 +247,10 @@ def _params(origin: str, data: Mapping, model: Model, frame: Airframe) -> np.nda
         raise ScenarioError(f"{origin}: airframe: {exc.args[0]}") from None
     for key, entry in _table(origin, data, "overrides").items():
         if key not in values:
-            raise ScenarioError(f"{origin}: overrides.{key}: {model.name} has no such parameter ({', '.join(values)})")
+            raise ScenarioError(
+                f"{origin}: overrides.{key}: {model.name} has no such parameter{did_you_mean(key, values)} "
+                f"(its parameters are {', '.join(values)})"
+            )
         try:
             values[key], _ = parse_entry(f"{origin}: overrides.{key}", _PARAMETERS[key], entry)
         except AirframeError as exc:
@@ -252,9 +276,15 @@ def _initial(origin: str, data: Mapping, model: Model, params: np.ndarray) -> np
     for key, value in table.items():
         if key == "rotors":
             rotors = [n for n in names if n.startswith("Omega")]
-            if value != "hover" or not rotors:
+            if not rotors:
                 raise ScenarioError(
-                    f"{origin}: initial.rotors: only \"hover\" is known, for models with rotor states; got {value!r}"
+                    f"{origin}: initial.rotors: {model.name} has no rotor states (its rotor speeds are inputs); "
+                    "rotors = \"hover\" applies to models with motor states (the options lag or dc)"
+                )
+            if value != "hover":
+                raise ScenarioError(
+                    f"{origin}: initial.rotors: only \"hover\" is known (the rotors at the hover speed), "
+                    f"got {shown(value)}; or set each of {', '.join(rotors)}"
                 )
             x[[model.index(n) for n in rotors]] = _hover_speed(params, model)
         elif quaternion and key in ("phi", "theta", "psi"):
@@ -262,7 +292,10 @@ def _initial(origin: str, data: Mapping, model: Model, params: np.ndarray) -> np
         elif key in names:
             x[model.index(key)] = _number(origin, f"initial.{key}", value, positive=False)
         else:
-            raise ScenarioError(f"{origin}: initial.{key}: {model.name} has no such state ({', '.join(names)})")
+            raise ScenarioError(
+                f"{origin}: initial.{key}: {model.name} has no such state{did_you_mean(key, names)} "
+                f"(its states are {', '.join(names)})"
+            )
     if angles:
         if any(k in table for k in ("qw", "qx", "qy", "qz")):
             raise ScenarioError(f"{origin}: initial: give the attitude as phi, theta, psi or as qw..qz, not both")
@@ -297,10 +330,10 @@ def _limits(origin: str, data: Mapping, model: Model, frame: Airframe) -> tuple[
     table = _table(origin, data, "limits", _LIMITS)
     ground = table.get("ground", True)
     if not isinstance(ground, bool):
-        raise ScenarioError(f"{origin}: limits.ground must be true or false, got {ground!r}")
+        raise ScenarioError(f"{origin}: limits.ground must be true or false, got {shown(ground)}")
     wrap = table.get("wrap", ["phi", "theta", "psi"])
     if not isinstance(wrap, list) or any(a not in ("phi", "theta", "psi") for a in wrap):
-        raise ScenarioError(f"{origin}: limits.wrap must list Euler angles among phi, theta, psi, got {wrap!r}")
+        raise ScenarioError(f"{origin}: limits.wrap must list Euler angles among phi, theta, psi, got {shown(wrap)}")
     limits = table.get("rotor_speed")
     own = "Omega_max" in model.param_names or any(c.startswith("throttle") for c in model.input_names)
     if limits is not None and own:
@@ -315,10 +348,10 @@ def _limits(origin: str, data: Mapping, model: Model, frame: Airframe) -> tuple[
             limits = None
     else:
         if not (isinstance(limits, list) and len(limits) == 2):
-            raise ScenarioError(f"{origin}: limits.rotor_speed must be [low, high] in rad/s, got {limits!r}")
+            raise ScenarioError(f"{origin}: limits.rotor_speed must be [low, high] in rad/s, got {shown(limits)}")
         low, high = (_number(origin, "limits.rotor_speed", v, positive=False) for v in limits)
         if not 0 <= low < high:
-            raise ScenarioError(f"{origin}: limits.rotor_speed: need 0 <= low < high (rad/s), got {limits!r}")
+            raise ScenarioError(f"{origin}: limits.rotor_speed: need 0 <= low < high (rad/s), got {shown(limits)}")
         limits = (low, high)
     return ground, tuple(wrap), limits
 
@@ -327,7 +360,10 @@ def parse_scenario(data: Mapping, origin: str, name: str, folder: Path = Path(".
     """Validate a parsed scenario document (``origin`` names it in errors)."""
     unknown = sorted(set(data) - set(_TOP_LEVEL))
     if unknown:
-        raise ScenarioError(f"{origin}: {unknown[0]}: unknown key; a scenario takes {', '.join(_TOP_LEVEL)}")
+        raise ScenarioError(
+            f"{origin}: {unknown[0]}: unknown key{did_you_mean(unknown[0], _TOP_LEVEL)}; "
+            f"a scenario takes {', '.join(_TOP_LEVEL)}"
+        )
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ScenarioError(f"{origin}: description must be a string")
@@ -336,13 +372,19 @@ def parse_scenario(data: Mapping, origin: str, name: str, folder: Path = Path(".
     duration = _number(origin, "duration", data["duration"])
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"{origin}: seed must be a non-negative integer, got {seed!r}")
+        raise ScenarioError(f"{origin}: seed must be a non-negative integer, got {shown(seed)}")
     model = _model(origin, data)
     frame = _airframe(origin, data, model, folder)
     params = _params(origin, data, model, frame)
     plant_rate, control_rate, record_rate = _rates(origin, data)
     ground, wrap, limits = _limits(origin, data, model, frame)
     tables = {k: data[k] for k in ("controller", "reference", "wind", "sensors") if k in data}
+    if "wind" in tables and not any(name.startswith("wind_") for name in model.input_names):
+        windy = [name for name, (_, chosen) in catalog.REAL_WORLD.items() if "wind" in chosen]
+        raise ScenarioError(
+            f"{origin}: [wind]: {model.name} has no wind inputs; add the option wind to a base model "
+            f"(options = [\"wind\"]) or fly a model that has it ({', '.join(windy)})"
+        )
     if "sensors" in tables and not model.ny:
         raise ScenarioError(
             f"{origin}: [sensors]: {model.name} has no outputs to measure; use a real-world model "
@@ -364,7 +406,12 @@ def parse_scenario(data: Mapping, origin: str, name: str, folder: Path = Path(".
             f"{origin}: controller.rate: {controller.rate:g} Hz differs from rates.control {control_rate:g} Hz "
             "(give one of them)"
         )
-    scenario.reference(), scenario.wind(), scenario.sensors()
+    reference = scenario.reference()
+    unread = getattr(controller, "unread", None)
+    if reference is not None and unread is not None:
+        for axis, why in unread(tuple(tables["reference"])).items():
+            raise ScenarioError(f"{origin}: reference.{axis}: not read by the controller: {why}")
+    scenario.wind(), scenario.sensors()
     plant = _checked(origin, "limits", scenario.plant)
     _checked(origin, "controller", lambda: controller.reset(plant))
     return scenario
@@ -380,6 +427,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"{origin}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{origin}: cannot read it: {exc}") from None
+    text = text.removeprefix("\ufeff")  # a byte-order mark, as Windows editors write: not part of the TOML
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -49,6 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from derive.sim.noise import GaussianStreams, child_seed, seed_sequence
+from derive.wording import shown
 
 __all__ = [
     "DEG",
@@ -74,9 +75,9 @@ TIME_TOLERANCE = 1e-9
 # ValueError with the file name (hence the noqa: TRY004 on the type checks).
 def _finite(value: object, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{what} must be a number, got {value!r}")  # noqa: TRY004
+        raise ValueError(f"{what} must be a number, got {shown(value)}")  # noqa: TRY004
     if not math.isfinite(value):
-        raise ValueError(f"{what} must be finite, got {value!r}")
+        raise ValueError(f"{what} must be finite, got {shown(value)}")
     return float(value)
 
 
@@ -123,27 +124,27 @@ class Sensor:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"Sensor name must be a non-empty string, got {self.name!r}")
-        where = f"Sensor {self.name!r}"
+            raise ValueError(f"Sensor name must be a non-empty string, got {shown(self.name)}")
+        where = f"Sensor {shown(self.name)}"
         channels = (self.channels,) if isinstance(self.channels, str) else tuple(self.channels)
         if not channels or not all(isinstance(c, str) and c for c in channels):
             raise ValueError(
-                f"{where}: channels must be a non-empty sequence of output names, got {self.channels!r}"
+                f"{where}: channels must be a non-empty sequence of output names, got {shown(self.channels)}"
             )
         if len(set(channels)) != len(channels):
             raise ValueError(f"{where}: channels repeat a name: {channels}")
         rate = _finite(self.rate, f"{where}: rate")
         if rate <= 0:
-            raise ValueError(f"{where}: rate must be > 0 Hz, got {self.rate!r}")
+            raise ValueError(f"{where}: rate must be > 0 Hz, got {shown(self.rate)}")
         tau = self.bias_tau
         if tau is not None:
             tau = _finite(tau, f"{where}: bias_tau")
             if tau <= 0:
                 raise ValueError(
-                    f"{where}: bias_tau must be > 0 s (or None for a pure random walk), got {tau!r}"
+                    f"{where}: bias_tau must be > 0 s (or None for a pure random walk), got {shown(tau)}"
                 )
         if not isinstance(self.source, str):
-            raise ValueError(f"{where}: source must be a string, got {self.source!r}")  # noqa: TRY004
+            raise ValueError(f"{where}: source must be a string, got {shown(self.source)}")  # noqa: TRY004
         fields = {
             "channels": channels,
             "rate": rate,
@@ -469,12 +470,12 @@ def _channel_values(value: object, what: str, channels: tuple[str, ...]) -> obje
 def _sensor_from_table(kind: str, table: object, output_names: Sequence[str]) -> Sensor:
     where = f"sensors.{kind}"
     if kind not in KINDS:
-        raise ValueError(f"{where}: unknown sensor kind {kind!r} (known: {', '.join(KINDS)})")
+        raise ValueError(f"{where}: unknown sensor kind {shown(kind)} (known: {', '.join(KINDS)})")
     if not isinstance(table, Mapping):
-        raise ValueError(f"{where}: expected a table of settings, got {table!r}")  # noqa: TRY004
+        raise ValueError(f"{where}: expected a table of settings, got {shown(table)}")  # noqa: TRY004
     unknown = sorted(set(table) - set(_KEYS))
     if unknown:
-        raise ValueError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(_KEYS)})")
+        raise ValueError(f"{where}: unknown key {shown(unknown[0])} (known: {', '.join(_KEYS)})")
     channels = _kind_channels(kind, output_names)
     if not channels:
         raise ValueError(f"{where}: the model has no {KINDS[kind]} outputs for this sensor")
@@ -483,14 +484,14 @@ def _sensor_from_table(kind: str, table: object, output_names: Sequence[str]) ->
     if "preset" in table:
         preset = table["preset"]
         if preset not in PRESETS:
-            raise ValueError(f"{where}.preset: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+            raise ValueError(f"{where}.preset: unknown preset {shown(preset)} (known: {', '.join(PRESETS)})")
         if kind not in PRESETS[preset]:
             have = [k for k in PRESETS[preset] if k != "source"]
             raise ValueError(
-                f"{where}.preset: preset {preset!r} has no {kind!r} values (it has {', '.join(have)})"
+                f"{where}.preset: preset {shown(preset)} has no {shown(kind)} values (it has {', '.join(have)})"
             )
         settings |= PRESETS[preset][kind]
-        sources.append(f"preset {preset!r}: {PRESETS[preset]['source']}")
+        sources.append(f"preset {shown(preset)}: {PRESETS[preset]['source']}")
     explicit = {key: table[key] for key in _KEYS[1:] if key in table}
     if explicit:
         sources.append(f"set in the configuration: {', '.join(explicit)}")
@@ -502,7 +503,7 @@ def _sensor_from_table(kind: str, table: object, output_names: Sequence[str]) ->
         raise ValueError(f"{where}: missing key 'rate' (samples per second)")
     rate = settings.pop("rate")
     if isinstance(rate, bool) or not isinstance(rate, int | float) or not math.isfinite(rate) or rate <= 0:
-        raise ValueError(f"{where}.rate: must be a positive number of samples per second, got {rate!r}")
+        raise ValueError(f"{where}.rate: must be a positive number of samples per second, got {shown(rate)}")
     if "noise_density" in settings and "sigma" in settings:
         raise ValueError(f"{where}: give noise_density or sigma, not both")
     if "sigma" in settings:
@@ -520,7 +521,7 @@ def _sensor_from_table(kind: str, table: object, output_names: Sequence[str]) ->
     try:
         return Sensor(kind, channels, float(rate), source="; ".join(sources), **settings)
     except ValueError as error:
-        raise ValueError(f"{where}: {str(error).removeprefix(f'Sensor {kind!r}: ')}") from None
+        raise ValueError(f"{where}: {str(error).removeprefix(f'Sensor {shown(kind)}: ')}") from None
 
 
 def from_config(cfg: Mapping, output_names: Sequence[str]) -> list[Sensor]:
@@ -545,5 +546,5 @@ def from_config(cfg: Mapping, output_names: Sequence[str]) -> list[Sensor]:
         outputs for, a missing or non-positive rate, a negative density, a wrong number of values.
     """
     if not isinstance(cfg, Mapping):
-        raise ValueError(f"sensors: expected a table of sensor kinds, got {cfg!r}")  # noqa: TRY004
+        raise ValueError(f"sensors: expected a table of sensor kinds, got {shown(cfg)}")  # noqa: TRY004
     return [_sensor_from_table(str(kind), table, output_names) for kind, table in cfg.items()]

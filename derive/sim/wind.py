@@ -30,6 +30,7 @@ import scipy.linalg
 
 from derive.sim.config import table_type
 from derive.sim.noise import GaussianStreams, child_seed, seed_sequence
+from derive.wording import shown
 
 __all__ = [
     "FOOT",
@@ -53,19 +54,19 @@ LOW_ALTITUDE_LIMIT = 1000 * FOOT
 # ValueError with the file name (hence the noqa: TRY004 on the type checks).
 def _number(value: object, name: str, *, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name} must be a number, got {value!r}")  # noqa: TRY004
+        raise ValueError(f"{name} must be a number, got {shown(value)}")  # noqa: TRY004
     if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise ValueError(f"{name} must be finite, got {shown(value)}")
     if positive and value <= 0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
+        raise ValueError(f"{name} must be > 0, got {shown(value)}")
     return float(value)
 
 
 def _vector3(value: object, name: str, *, positive: bool = False) -> np.ndarray:
     if isinstance(value, str) or not isinstance(value, Sequence | np.ndarray):
-        raise ValueError(f"{name} must be a list of 3 numbers, got {value!r}")  # noqa: TRY004
+        raise ValueError(f"{name} must be a list of 3 numbers, got {shown(value)}")  # noqa: TRY004
     if len(value) != 3:
-        raise ValueError(f"{name} must have 3 components, got {len(value)}: {list(value)!r}")
+        raise ValueError(f"{name} must have 3 components, got {len(value)}: {shown(list(value))}")
     return np.array([_number(v, f"{name}[{i}]", positive=positive) for i, v in enumerate(value)])
 
 
@@ -440,11 +441,11 @@ def _from_table(cfg: object, where: str) -> WindProfile:
     unknown = sorted(set(cfg) - {"type", *required, *optional})
     if unknown:
         raise ValueError(
-            f"{where}: unknown key {unknown[0]!r} for type {kind!r} (keys: {', '.join(required + optional)})"
+            f"{where}: unknown key {shown(unknown[0])} for type {shown(kind)} (keys: {', '.join(required + optional)})"
         )
     missing = [key for key in required if key not in cfg]
     if missing:
-        raise ValueError(f"{where}: missing key {missing[0]!r} for type {kind!r}")
+        raise ValueError(f"{where}: missing key {shown(missing[0])} for type {shown(kind)}")
     arguments = {key: value for key, value in cfg.items() if key != "type"}
     try:
         return cls(**arguments)
