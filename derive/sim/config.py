@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from derive.wording import shown
+from derive.wording import did_you_mean, shown
 
 __all__ = ["table_type"]
 
@@ -24,5 +24,5 @@ def table_type(cfg: object, where: str, types: Mapping[str, object], what: str =
         raise ValueError(f"{where}: missing key 'type'; choose one of {', '.join(types)}")
     kind = cfg["type"]
     if kind not in types:
-        raise ValueError(f"{where}.type: unknown {what} {shown(kind)}; choose one of {', '.join(types)}")
+        raise ValueError(f"{where}.type: unknown {what} {shown(kind)}{did_you_mean(kind, types)}; choose one of {', '.join(types)}")
     return kind

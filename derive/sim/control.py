@@ -45,7 +45,7 @@ from derive.options import LIPO_OCV
 from derive.sim.config import table_type
 from derive.sim.plant import command_names, parameter_matrix
 from derive.sim.run import euler_from_quaternion
-from derive.wording import shown
+from derive.wording import did_you_mean, shown
 
 __all__ = [
     "BRYSON_SCALES",
@@ -1237,7 +1237,7 @@ def _gains_from_config(preset: PIDGains, table: object) -> PIDGains:
             unknown = [k for k in value if k not in allowed]
             if unknown:
                 raise ValueError(
-                    f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; "
+                    f"{where}: unknown key(s) {', '.join(map(shown, unknown))}{did_you_mean(unknown[0], allowed)}; "
                     f"a loop has {', '.join(allowed)}"
                 )
             try:
@@ -1248,7 +1248,7 @@ def _gains_from_config(preset: PIDGains, table: object) -> PIDGains:
             changes[key] = value
         else:
             raise ValueError(
-                f"{where}: unknown key; the loops are {', '.join(loops)} "
+                f"{where}: unknown key{did_you_mean(key, [*loops, *settings])}; the loops are {', '.join(loops)} "
                 f"and the settings {', '.join(settings)}"
             )
     try:
@@ -1282,7 +1282,7 @@ def from_config(cfg: Mapping[str, object]) -> Controller:
     unknown = [k for k in cfg if k not in _CONFIG_KEYS[kind]]
     if unknown:
         raise ValueError(
-            f"controller: unknown key(s) {', '.join(map(repr, unknown))} for type {shown(kind)}; "
+            f"controller: unknown key(s) {', '.join(map(shown, unknown))}{did_you_mean(unknown[0], _CONFIG_KEYS[kind])} for type {shown(kind)}; "
             f"its keys are {', '.join(_CONFIG_KEYS[kind])}"
         )
     rate = _positive("controller.rate", cfg.get("rate", 500.0))
@@ -1290,7 +1290,7 @@ def from_config(cfg: Mapping[str, object]) -> Controller:
         preset = cfg.get("preset", "default")
         if preset not in PRESETS:
             raise ValueError(
-                f"controller.preset: unknown preset {shown(preset)}; choose one of {', '.join(PRESETS)}"
+                f"controller.preset: unknown preset {shown(preset)}{did_you_mean(preset, PRESETS)}; choose one of {', '.join(PRESETS)}"
             )
         gains = _gains_from_config(PRESETS[preset], cfg.get("gains", {}))
         limit = cfg.get("current_limit")

@@ -51,8 +51,9 @@ from derive.sim import sensors as sensors_module
 from derive.sim import wind as wind_module
 from derive.sim.control import LQR, CascadedPID, OpenLoop
 from derive.sim.plant import Plant, _library, command_names
+from derive.sim.record import Recorder
 from derive.sim.result import Result
-from derive.sim.run import PROGRESS_AFTER, cutoff_reason, start_flight
+from derive.sim.run import PROGRESS_AFTER, cutoff_reason, start_flight, start_recording
 
 __all__ = [
     "BLOCK_NUMBERS",
@@ -110,6 +111,7 @@ FLIGHT = (
     ("int", "steps", "control steps in this block"),
     ("int", "substeps", "plant steps per control step"),
     ("int", "record_every", "control steps per record"),
+    ("int", "record0", "the record (numbered from the flight's start) in the first row of x_rec"),
     ("unsigned", "flags", "the plant's events (sim_advance)"),
     ("double", "dt", "plant step (s)"),
     ("double", "rate", "controller rate (Hz)"),
@@ -135,9 +137,9 @@ FLIGHT = (
     ("const double *", "v_cutoff", "(n,) battery cut-off voltages; NULL: no battery"),
     ("unsigned char *", "stopped", "(n,) motors off past the cut-off"),
     ("double *", "ended", "(n,) time of each vehicle's cut-off"),
-    ("double *", "x_rec", "(records, n, NX) recorded states"),
-    ("double *", "u_rec", "(records, n, NU) recorded inputs"),
-    ("double *", "y_rec", "(records, n, NY) recorded readings"),
+    ("double *", "x_rec", "(records of the block, n, NX) recorded states"),
+    ("double *", "u_rec", "(records of the block, n, NU) recorded inputs"),
+    ("double *", "y_rec", "(records of the block, n, NY) recorded readings"),
     ("int", "status", "out: FLY_FLYING, FLY_DIVERGED, FLY_STOPPED"),
     ("int", "vehicle", "out: the first vehicle whose state stopped being finite"),
     ("int", "cutoff_step", "out: the last step of the block at which batteries cut off (-1: none)"),
@@ -470,6 +472,7 @@ def fly(
     progress: bool | None = None,
     label: str = "",
     seed: int = 0,
+    recorder: Recorder | None = None,
 ) -> Result:
     """:func:`derive.sim.run.simulate` on the C loop: the same arguments, the same :class:`Result`.
 
@@ -483,13 +486,15 @@ def fly(
     if why is not None:
         raise ValueError(f"derive.sim.fast.fly: {why}")
     start = start_flight(plant, x0, controller, duration, record_rate, wind, sensors, seed)
+    recorder = start_recording(recorder, plant, start)
     model, n, dt, rate = plant.model, plant.n, plant.dt, controller.rate
     x, u, y_true, cutoff = start.x, start.u, start.y_true, start.cutoff
     substeps, record_every, samples = start.substeps, start.record_every, start.samples
     y = np.zeros_like(y_true)
     kind, mode, common, own, state = _controller_arrays(controller, plant)
 
-    records = (samples - 1) // record_every + 2
+    block = max(1, min(BLOCK_STEPS, BLOCK_NUMBERS // (n * max(model.ny, 1))))
+    records = -(-block // record_every) + 1  # the most records one block writes
     x_rec, u_rec, y_rec = (
         np.empty((records, n, model.nx)),
         np.empty((records, n, model.nu)),
@@ -511,7 +516,6 @@ def fly(
     sim_fly = _library(model).sim_fly
     sim_fly.argtypes, sim_fly.restype = [ctypes.POINTER(_Flight)], ctypes.c_int
 
-    block = max(1, min(BLOCK_STEPS, BLOCK_NUMBERS // (n * max(model.ny, 1))))
     reason = f"end of the flight at t = {samples / rate:g} s"
     bar, started, k0, planned, status = None, time.perf_counter(), 0, None, STATUS["flying"]
     if progress:  # asked for: from the start (the automatic one waits for the first block's time)
@@ -531,8 +535,13 @@ def fly(
             flight.wind = winds.ctypes.data
         values, present = _reference_block(reference, times, n)
         flight.reference, flight.referenced = values.ctypes.data, present.ctypes.data
-        flight.k0, flight.steps = k0, steps
+        first = -(-k0 // record_every)  # the block's first record
+        flight.k0, flight.steps, flight.record0 = k0, steps, first
         done = sim_fly(ctypes.byref(flight))
+        written = -(-(k0 + done) // record_every) - first
+        if written:
+            recorder.add(np.arange(first * record_every, (first + written) * record_every, record_every) / rate,
+                         x_rec[:written], u_rec[:written], y_rec[:written])  # fmt: skip
         status = flight.status
         if flight.cutoff_step >= 0:
             first, t_cut = flight.cutoff_vehicle, (flight.cutoff_step + 1) / rate
@@ -557,12 +566,10 @@ def fly(
         y[:] = y_true
     if bar is not None:
         bar.close()
-    used = (k0 - 1) // record_every + 1
-    x_rec[used], u_rec[used], y_rec[used] = x, u, y
+    recorder.add(np.array([t_now]), x[None], u[None], y[None])
     ended[np.isnan(ended)] = t_now
     _write_back(controller, model, state)
-    t_rec = np.append(np.arange(0, k0, record_every) / rate, t_now)
     return Result(
-        model.name, t_rec, x_rec[: used + 1], u_rec[: used + 1], y_rec[: used + 1],
+        model.name, *recorder.arrays(),
         model.state_names, model.input_names, model.output_names, plant.params.copy(), reason, ended,
     )  # fmt: skip

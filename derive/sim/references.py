@@ -28,7 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from derive.sim.config import table_type
-from derive.wording import shown
+from derive.wording import did_you_mean, shown
 
 __all__ = [
     "AXES",
@@ -246,7 +246,8 @@ def _signal_from_entry(axis: str, entry: object) -> Signal:
     if unknown:
         allowed = ", ".join(required + optional)
         raise ValueError(
-            f"{where}: unknown key(s) {', '.join(map(repr, unknown))} for a {kind}; its keys are {allowed}"
+            f"{where}: unknown key(s) {', '.join(map(shown, unknown))}{did_you_mean(unknown[0], required + optional)} "
+            f"for a {kind}; its keys are {allowed}"
         )
     try:
         return cls(**{k: entry[k] for k in keys})
@@ -269,5 +270,5 @@ def from_config(cfg: Mapping[str, object]) -> Setpoints:
         raise ValueError(f"reference: expected a table of axis = signal entries, got {shown(cfg)}")  # noqa: TRY004
     for axis in cfg:
         if axis not in AXES:
-            raise ValueError(f"reference: unknown axis {shown(axis)}; the axes are {', '.join(AXES)}")
+            raise ValueError(f"reference: unknown axis {shown(axis)}{did_you_mean(axis, AXES)}; the axes are {', '.join(AXES)}")
     return Setpoints({axis: _signal_from_entry(axis, entry) for axis, entry in cfg.items()})

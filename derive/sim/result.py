@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import csv
-import io
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from derive.files import write_atomic
+from derive.sim.record import csv_columns, csv_header, csv_rows
 
 __all__ = ["Result", "euler_from_quaternion", "write_csv"]
 
@@ -69,8 +68,7 @@ class Result:
     def names(self) -> tuple[str, ...]:
         """Every signal in CSV order: states, inputs, outputs (an output named like a state or an
         input is left out: it is the same signal)."""
-        seen = set(self.state_names) | set(self.input_names)
-        return self.state_names + self.input_names + tuple(n for n in self.output_names if n not in seen)
+        return csv_columns(self.state_names, self.input_names, self.output_names)[0]
 
     def signal(self, name: str, vehicle: int = 0) -> np.ndarray:
         """The samples (K,) of the state, input or output ``name`` of one vehicle (and, for quaternion
@@ -94,18 +92,11 @@ class Result:
 def write_csv(result: Result, path: Path, vehicle: int = 0) -> Path:
     """``path``: first column ``t``, then every state, input and output by its generated name.
 
-    Numbers are written with ``repr`` precision (round-trip exact); the file is written atomically.
+    Numbers are written with ``repr`` precision (round-trip exact); the file is written atomically,
+    with the mode a plain ``open()`` gives (:mod:`derive.files`).
     """
     names = result.names()
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(("t", *names))
-    columns = np.column_stack([result.t, *(result.signal(name, vehicle) for name in names)])
-    writer.writerows([[repr(float(v)) for v in row] for row in columns])
+    columns = np.column_stack([result.signal(name, vehicle) for name in names]) if names else np.empty((len(result.t), 0))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(buffer.getvalue())
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, csv_header(names) + csv_rows(result.t, columns))

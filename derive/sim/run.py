@@ -27,9 +27,10 @@ import numpy as np
 
 from derive.model import Model
 from derive.sim.plant import Plant
+from derive.sim.record import Recorder
 from derive.sim.result import Result, euler_from_quaternion
 
-__all__ = ["FlightStart", "cutoff_reason", "euler_from_quaternion", "simulate", "start_flight"]
+__all__ = ["FlightStart", "cutoff_reason", "euler_from_quaternion", "simulate", "start_flight", "start_recording"]
 
 #: A run whose first second of wall time predicts more than this many seconds shows a progress bar.
 PROGRESS_AFTER = 2.0
@@ -116,6 +117,7 @@ def simulate(
     label: str = "",
     seed: int = 0,
     engine: str = "auto",
+    recorder: Recorder | None = None,
 ) -> Result:
     """Fly ``plant.n`` vehicles from ``x0`` for ``duration`` seconds under ``controller``.
 
@@ -137,14 +139,18 @@ def simulate(
     engine : ``"python"`` (this loop), ``"c"`` (the same loop compiled, :mod:`derive.sim.fast`: the
         built-in controllers, wind profiles and sensors; an error otherwise) or ``"auto"`` (the C
         loop when it applies).
+    recorder : where the samples go as the flight goes (:class:`derive.sim.record.Recorder`: kept
+        whole, a bounded digest, a CSV file streamed); None: a new one that keeps them all.
     """
     if engine != "python":
         from derive.sim import fast  # here: it imports this module
 
         if fast.takes(engine, plant, controller, wind, sensors):
             return fast.fly(plant, x0, controller, duration, reference=reference, wind=wind, sensors=sensors,
-                            record_rate=record_rate, progress=progress, label=label, seed=seed)  # fmt: skip
+                            record_rate=record_rate, progress=progress, label=label, seed=seed,
+                            recorder=recorder)  # fmt: skip
     start = start_flight(plant, x0, controller, duration, record_rate, wind, sensors, seed)
+    recorder = start_recording(recorder, plant, start)
     model, n, dt = plant.model, plant.n, plant.dt
     x, u, y_true = start.x, start.u, start.y_true
     substeps, record_every, samples, commands, cutoff = (
@@ -154,7 +160,6 @@ def simulate(
     signals = _Signals(model, x, y)
     wind_steps = np.zeros((substeps, n, model.nu)) if wind is not None else None
 
-    t_rec, x_rec, u_rec, y_rec = [], [], [], []
     ended = np.full(n, np.nan)
     stopped = np.zeros(n, dtype=bool)
     low, high = plant.command_low, plant.command_high
@@ -178,7 +183,7 @@ def simulate(
                 wind_steps[s][:, plant.wind_index] = wind.update(t + s * dt, x[:, :3])
             u[:, plant.wind_index] = wind_steps[0][:, plant.wind_index]  # recorded: the wind at t
         if k % record_every == 0:
-            t_rec.append(t), x_rec.append(x.copy()), u_rec.append(u.copy()), y_rec.append(y.copy())
+            recorder.add(np.array([t]), x[None], u[None], y[None])
         diverged = advance()
         t_now = (k + 1) / controller.rate
         if diverged:
@@ -205,14 +210,24 @@ def simulate(
                 bar = tqdm(total=samples, initial=k + 1, desc=label or model.name, unit="step", leave=False)
     # the state the flight ended in (at the scenario's end, or just past the event that ended it)
     y[:] = sensors.sample(t_now, y_true) if sensors is not None else y_true
-    t_rec.append(t_now), x_rec.append(x.copy()), u_rec.append(u.copy()), y_rec.append(y.copy())
+    recorder.add(np.array([t_now]), x[None], u[None], y[None])
     if bar is not None:
         bar.close()
     ended[np.isnan(ended)] = t_now
     return Result(
-        model.name, np.array(t_rec), np.array(x_rec), np.array(u_rec), np.array(y_rec),
+        model.name, *recorder.arrays(),
         model.state_names, model.input_names, model.output_names, plant.params.copy(), reason, ended,
     )  # fmt: skip
+
+
+def start_recording(recorder: Recorder | None, plant: Plant, start: FlightStart) -> Recorder:
+    """``recorder`` (a new one keeping every sample when None), started for this flight's samples:
+    one every ``record_every`` control steps and the final state."""
+    recorder = Recorder() if recorder is None else recorder
+    model = plant.model
+    records = (start.samples - 1) // start.record_every + 2
+    recorder.start(model.state_names, model.input_names, model.output_names, plant.n, records)
+    return recorder
 
 
 def cutoff_reason(voltage: float, cutoff: float, t: float) -> str:

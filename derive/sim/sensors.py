@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from derive.sim.noise import GaussianStreams, child_seed, seed_sequence
-from derive.wording import shown
+from derive.wording import did_you_mean, shown
 
 __all__ = [
     "DEG",
@@ -470,12 +470,12 @@ def _channel_values(value: object, what: str, channels: tuple[str, ...]) -> obje
 def _sensor_from_table(kind: str, table: object, output_names: Sequence[str]) -> Sensor:
     where = f"sensors.{kind}"
     if kind not in KINDS:
-        raise ValueError(f"{where}: unknown sensor kind {shown(kind)} (known: {', '.join(KINDS)})")
+        raise ValueError(f"{where}: unknown sensor kind {shown(kind)}{did_you_mean(kind, KINDS)} (known: {', '.join(KINDS)})")
     if not isinstance(table, Mapping):
         raise ValueError(f"{where}: expected a table of settings, got {shown(table)}")  # noqa: TRY004
     unknown = sorted(set(table) - set(_KEYS))
     if unknown:
-        raise ValueError(f"{where}: unknown key {shown(unknown[0])} (known: {', '.join(_KEYS)})")
+        raise ValueError(f"{where}: unknown key {shown(unknown[0])}{did_you_mean(unknown[0], _KEYS)} (known: {', '.join(_KEYS)})")
     channels = _kind_channels(kind, output_names)
     if not channels:
         raise ValueError(f"{where}: the model has no {KINDS[kind]} outputs for this sensor")
@@ -484,7 +484,7 @@ def _sensor_from_table(kind: str, table: object, output_names: Sequence[str]) ->
     if "preset" in table:
         preset = table["preset"]
         if preset not in PRESETS:
-            raise ValueError(f"{where}.preset: unknown preset {shown(preset)} (known: {', '.join(PRESETS)})")
+            raise ValueError(f"{where}.preset: unknown preset {shown(preset)}{did_you_mean(preset, PRESETS)} (known: {', '.join(PRESETS)})")
         if kind not in PRESETS[preset]:
             have = [k for k in PRESETS[preset] if k != "source"]
             raise ValueError(

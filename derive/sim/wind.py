@@ -30,7 +30,7 @@ import scipy.linalg
 
 from derive.sim.config import table_type
 from derive.sim.noise import GaussianStreams, child_seed, seed_sequence
-from derive.wording import shown
+from derive.wording import did_you_mean, shown
 
 __all__ = [
     "FOOT",
@@ -441,7 +441,7 @@ def _from_table(cfg: object, where: str) -> WindProfile:
     unknown = sorted(set(cfg) - {"type", *required, *optional})
     if unknown:
         raise ValueError(
-            f"{where}: unknown key {shown(unknown[0])} for type {shown(kind)} (keys: {', '.join(required + optional)})"
+            f"{where}: unknown key {shown(unknown[0])}{did_you_mean(unknown[0], required + optional)} for type {shown(kind)} (keys: {', '.join(required + optional)})"
         )
     missing = [key for key in required if key not in cfg]
     if missing:
