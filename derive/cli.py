@@ -11,17 +11,20 @@ not finite).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import re
+import shutil
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
 
-from derive import analysis, catalog, render
+from derive import analysis, catalog, files, render
 from derive.airframes import (
     AIRFRAMES,
     DEFAULT_AIRFRAME,
@@ -41,6 +44,7 @@ from derive.sim.errors import ScenarioError, SimulationError
 from derive.wording import did_you_mean
 
 __all__ = [
+    "EXIT_CODES",
     "UsageError",
     "format_comparison",
     "format_linearization",
@@ -51,6 +55,16 @@ __all__ = [
 ]
 
 PROG = "quadcopter-derive"
+
+
+#: The exit statuses of every command.
+EXIT_CODES = {
+    0: "done (for simulate: the flight ended at its duration or at a battery cut-off)",
+    1: "check: generated files are stale; compare: the linearizations differ",
+    2: "bad input (a command line, a file, a folder that cannot be used) or a file that cannot be written",
+    3: "simulate: the flight diverged (a state stopped being finite); the CSV holds it up to there",
+    130: "interrupted (Ctrl-C); every file written is whole, none is half-written",
+}
 
 
 class UsageError(ValueError):
@@ -227,22 +241,127 @@ def _model_options(text: str) -> tuple[str, ...]:
     return chosen
 
 
-def _simulate(args: argparse.Namespace) -> int:
-    """Fly a scenario; write DIR/<scenario>.csv and its figures; print why and when the flight ended."""
-    from derive.sim import plots, scenario  # matplotlib and the compiled plant: only for this command
+def _flight_folder(text: str) -> Path:
+    """``simulate --out``: a folder, or a new one (made with its parents once the flight is loaded);
+    refused before any work when it, or a folder above it, exists and is not a folder."""
+    if not text.strip():
+        raise UsageError("--out is empty: give a folder")
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--out {text}: exists and is not a folder")
+    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        raise UsageError(f"--out {text}: {blocking} exists and is not a folder")
+    return path
 
+
+def _free_space(path: Path) -> int:
+    """Bytes free on the file system of ``path`` (or of the nearest folder above it that exists)."""
+    existing = next(p for p in (path, *path.parents) if p.exists())
+    return shutil.disk_usage(existing).free
+
+
+def _size(n: float) -> str:
+    for unit in ("bytes", "kB", "MB", "GB", "TB", "PB"):
+        if n < 1000 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.3g} {unit}"
+        n /= 1000
+    raise AssertionError  # pragma: no cover
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    """Fly a scenario; write DIR/<scenario>.csv (streamed as it flies), its metadata
+    DIR/<scenario>.json and its figures; print why and when the flight ended.
+
+    Exit status 0 when the flight ended at its duration or at a battery cut-off, 3 when a state
+    stopped being finite (the CSV then holds the flight up to there), 130 on Ctrl-C.
+    """
+    from derive.sim import plots, scenario  # matplotlib and the compiled plant: only for this command
+    from derive.sim.record import Recorder
+
+    out = _flight_folder(args.out)
     sc = scenario.load_scenario(args.scenario)
-    result = sc.run(backend=args.backend, progress=None if sys.stderr.isatty() else False)
-    out = Path(args.out)
-    written = [] if args.no_csv else [scenario.write_csv(result, out / f"{sc.name}.csv")]
+    csv_path, meta_path = out / f"{sc.name}.csv", out / f"{sc.name}.json"
+    targets = [] if args.no_csv else [csv_path, meta_path]
     if not args.no_figures:
-        written += plots.figures(result, out, sc.name, references=sc.reference_samples(result.t),
-                                 param_names=sc.model.param_names)  # fmt: skip
+        targets += [out / f"{sc.name}_{kind}.png" for kind in plots.kinds(sc.model.output_names)]
+    for target in targets:
+        if target.is_dir():
+            raise UsageError(f"--out {args.out}: {target} exists and is a folder, not a file")
+    if not args.no_csv:
+        rows, size = sc.csv_size()
+        free = _free_space(out)
+        if size > free:
+            raise UsageError(
+                f"{sc.origin}: duration: the flight's CSV would take up to {_size(size)} ({rows} rows at "
+                f"rates.record {sc.record_rate:g} Hz), more than the {_size(free)} free where --out {args.out} is; "
+                "shorten the flight, lower rates.record, or give --no-csv"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    progress = None if sys.stderr.isatty() else False
+    try:
+        if args.no_csv:
+            result = sc.run(backend=args.backend, progress=progress, recorder=Recorder(keep="figures"))
+        else:
+            with files.atomic_file(csv_path) as fh:
+                result = sc.run(backend=args.backend, progress=progress, recorder=Recorder("figures", fh))
+            written.append(csv_path)
+            written.append(files.write_atomic(meta_path, _metadata(sc, result)))
+        if not args.no_figures:
+            references = sc.reference_samples(result.t)
+            plots.figures(result, out, sc.name, references=references, param_names=sc.model.param_names,
+                          written=written)  # fmt: skip
+    except KeyboardInterrupt:
+        print(f"interrupted: {_written(written)}", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        where = f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc)
+        print(f"error: {where}; {_written(written)}", file=sys.stderr)
+        return 2
     print(f"{sc.name}: {sc.model.name}, {result.reason}")
     print(f"flight time: {result.ended[0]:.6g} s")
     for path in written:
         print(f"  {path}")
+    if result.diverged:
+        kept = "the CSV holds the flight up to there" if not args.no_csv else "no CSV was asked for"
+        print(f"error: the flight diverged ({result.reason}); {kept}", file=sys.stderr)
+        return 3
     return 0
+
+
+def _written(paths: Sequence[Path]) -> str:
+    """What a stopped ``simulate`` leaves: the files written in full (no file is left half-written)."""
+    return "written before it: " + ", ".join(map(str, paths)) if paths else "nothing was written"
+
+
+def _metadata(sc, result) -> str:
+    """DIR/<scenario>.json: what the CSV beside it holds (scenario, model, the unit of every column,
+    the versions that made it), so that the CSV stays a plain table with one header line."""
+    import importlib.metadata
+    import platform
+
+    versions = {"python": platform.python_version()}
+    for package in ("quadcopter-derive", "numpy", "sympy", "casadi"):
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:  # pragma: no cover - a source tree without install
+            versions[package] = "unknown"
+    meta = {
+        "scenario": sc.name,
+        "origin": sc.origin,
+        "description": sc.description,
+        "model": sc.model.name,
+        "airframe": sc.airframe.name,
+        "seed": sc.seed,
+        "rates_hz": {"plant": 1.0 / sc.dt, "control": sc.control_rate, "record": sc.record_rate},
+        "reason": result.reason,
+        "flight_time_s": float(result.ended[0]),
+        "csv": f"{sc.name}.csv",
+        "columns": [{"name": name, "unit": unit} for name, unit in sc.units().items()],
+        "versions": versions,
+    }
+    return json.dumps(meta, indent=2) + "\n"
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -291,8 +410,8 @@ def _fmu(args: argparse.Namespace) -> int:
         rendered = [fmu.fmu_sources(m, airframe) for m in _built_models(args)]
         fmu.build_tools()  # a missing compiler or FMPy stops the command before the folder is made
         out = _fmu_folder(args.out)
-        for files in rendered:
-            print(f"  {fmu.pack_fmu(files, out)}")
+        for sources in rendered:
+            print(f"  {fmu.pack_fmu(sources, out)}")
     except fmu.FmuError as exc:
         raise UsageError(str(exc)) from None
     return 0
@@ -524,7 +643,7 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
-    """Run one command; returns the exit status (0 fine, 1 stale files or differences, 2 bad input).
+    """Run one command; returns the exit status (:data:`EXIT_CODES`).
 
     Parameters
     ----------
@@ -532,6 +651,21 @@ def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
     prog : the program name in messages (``python -m derive`` passes its own).
     """
     args = parser(prog).parse_args(argv)  # exits 2 with "error: ..." on a bad command line
+    try:
+        with warnings.catch_warnings():
+            # one line per warning (the default format repeats a line of our source after it)
+            warnings.showwarning = _show_warning
+            return _run(args)
+    except KeyboardInterrupt:  # Ctrl-C outside a flight (which says what it wrote): files are whole or absent
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         # Overflow in a trim far outside the flight envelope is reported as a TrimError, not as warnings.
         with np.errstate(all="ignore"):

@@ -19,6 +19,8 @@ from pathlib import Path
 import jinja2
 import jinja2.meta
 
+from derive.files import default_mode, target_error
+
 __all__ = [
     "GENERATED_DIRS",
     "Output",
@@ -168,6 +170,7 @@ def write_outputs(outputs: list[Output], root: Path, remove_stale: bool = True) 
         raise ValueError(f"two outputs share a path: {sorted({p for p in paths if paths.count(p) > 1})}")
     staged: list[tuple[str, Path]] = []
     changed: list[str] = []
+    mode = default_mode()
     try:
         for out in outputs:
             target = root / out.path
@@ -177,6 +180,7 @@ def write_outputs(outputs: list[Output], root: Path, remove_stale: bool = True) 
             target.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
             staged.append((out.path, Path(tmp)))
+            os.fchmod(fd, mode)  # mkstemp's 0600 -> what a plain open() gives under the umask
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
     except BaseException:
@@ -184,7 +188,11 @@ def write_outputs(outputs: list[Output], root: Path, remove_stale: bool = True) 
             tmp.unlink(missing_ok=True)
         raise
     for rel, tmp in staged:
-        os.replace(tmp, root / rel)
+        try:
+            os.replace(tmp, root / rel)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise target_error(exc, root / rel) from None
         changed.append(rel)
     for stale in _stale(outputs, root, GENERATED_DIRS if remove_stale else ()):
         stale.unlink()

@@ -52,7 +52,7 @@ from derive.sim import wind as wind_module
 from derive.sim.control import LQR, CascadedPID, OpenLoop
 from derive.sim.plant import Plant, _library, command_names
 from derive.sim.record import Recorder
-from derive.sim.result import Result
+from derive.sim.result import Result, diverged_reason
 from derive.sim.run import PROGRESS_AFTER, cutoff_reason, start_flight, start_recording
 
 __all__ = [
@@ -548,7 +548,7 @@ def fly(
             reason = cutoff_reason(flight.cutoff_voltage, cutoff[1][first], t_cut)
         k0 += done
         if status == STATUS["diverged"]:
-            reason = f"vehicle {flight.vehicle}: the state stopped being finite at t = {k0 / rate:g} s"
+            reason = diverged_reason(flight.vehicle, k0 / rate)
         if bar is not None:
             bar.update(done)
         elif progress is not False and status == STATUS["flying"] and k0 < samples:

@@ -31,6 +31,7 @@ import math
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import warnings
 from collections.abc import Callable, Sequence
@@ -208,6 +209,9 @@ def _library(model: Model) -> ctypes.CDLL:
     folder = build_dir() / f"{model.name}_{_fingerprint(model, compiler)}"
     library = folder / f"{model.name}_sim.so"
     if not library.exists():
+        # Said on stderr: the larger models take about a minute, once per model and code version.
+        print(f"derive.sim: building the simulation library of {model.name} (once; it is kept in {folder.parent})",
+              file=sys.stderr, flush=True)  # fmt: skip
         # Sources and library are made in a folder of this process's own, then moved into place, so
         # that processes building the same library at once never compile each other's half-written files.
         folder.parent.mkdir(parents=True, exist_ok=True)

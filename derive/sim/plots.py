@@ -21,7 +21,8 @@ pyplot state. They are drawn with matplotlib's default style (a user's ``matplot
 change them), a fixed size and dpi and no software stamp, so the same result gives byte-identical
 files. Long records are decimated for drawing, keeping every bucket's minimum and maximum, so a
 one-sample spike stays visible. Every figure is rendered before any file is written, and each file
-is written atomically: a failure while drawing leaves no file behind. The style switch uses
+is written atomically (:mod:`derive.files`, with the mode a plain ``open()`` gives): a failure
+while drawing leaves no file behind. The style switch uses
 matplotlib's global ``rcParams`` for the duration of the call, so do not draw from several threads.
 """
 
@@ -29,9 +30,7 @@ from __future__ import annotations
 
 import io
 import math
-import os
 import re
-import tempfile
 import textwrap
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -43,9 +42,10 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from derive.files import write_atomic
 from derive.sim.result import Result, euler_from_quaternion
 
-__all__ = ["DPI", "KINDS", "SIZES", "figures", "unit_of"]
+__all__ = ["DPI", "KINDS", "SIZES", "figures", "kinds", "unit_of"]
 
 #: The figures in the order :func:`figures` returns them (``battery`` only with ``V_batt``).
 KINDS = ("states", "trajectory", "rotors", "battery")
@@ -356,18 +356,10 @@ def _png(fig: Figure) -> bytes:
     return buffer.getvalue()
 
 
-def _write(path: Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp's 0600 would make the figures private to their writer
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+def kinds(names: Sequence[str]) -> tuple[str, ...]:
+    """The figures :func:`figures` draws of a result with the signals ``names`` (:data:`KINDS`,
+    ``battery`` only with ``V_batt``)."""
+    return tuple(kind for kind in KINDS if kind != "battery" or "V_batt" in names)
 
 
 def figures(
@@ -377,6 +369,7 @@ def figures(
     vehicle: int = 0,
     references: Mapping[str, np.ndarray] | None = None,
     param_names: Sequence[str] | None = None,
+    written: list[Path] | None = None,
 ) -> list[Path]:
     """Draw one vehicle of ``result`` into ``<out_dir>/<stem>_<kind>.png`` (kinds: :data:`KINDS`).
 
@@ -396,6 +389,8 @@ def figures(
         figure marks the cut-off voltage ``V_cutoff``. Without them (the default) it is not marked:
         an explicit argument rather than rebuilding the model from its name, which would take
         seconds and fail for a model that is not in :mod:`derive.catalog`.
+    written : a list that receives each file as soon as it is written (so that a caller can say
+        which were written when a later one fails), or None.
 
     Returns
     -------
@@ -419,7 +414,7 @@ def figures(
                 f"reference {name!r}: shape {samples.shape}, expected {t.shape}: samples at result.t"
             )
     plans = {"states": _states(result, vehicle), "trajectory": [], "rotors": _rotors(result, vehicle)}
-    if "V_batt" in result.names():
+    if "battery" in kinds(result.names()):
         plans["battery"] = _battery(result, vehicle, _cutoff(result, vehicle, param_names))
     drawn = {line.name for panels in plans.values() for panel in panels for line in panel.lines}
     drawn |= {name for panels in plans.values() for panel in panels for name in panel.setpoints}
@@ -439,4 +434,9 @@ def figures(
             rendered[kind] = _png(fig)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return [_write(out_dir / f"{stem}_{kind}.png", data) for kind, data in rendered.items()]
+    paths = []
+    for kind, data in rendered.items():
+        paths.append(write_atomic(out_dir / f"{stem}_{kind}.png", data))  # the umask's mode, as open() gives
+        if written is not None:
+            written.append(paths[-1])
+    return paths

@@ -10,9 +10,11 @@ import numpy as np
 from derive.files import write_atomic
 from derive.sim.record import csv_columns, csv_header, csv_rows
 
-__all__ = ["Result", "euler_from_quaternion", "write_csv"]
+__all__ = ["DIVERGED", "Result", "diverged_reason", "euler_from_quaternion", "write_csv"]
 
 _EULER = ("phi", "theta", "psi")
+#: What :attr:`Result.reason` says when a state stopped being finite.
+DIVERGED = "the state stopped being finite"
 
 
 def euler_from_quaternion(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -62,6 +64,11 @@ class Result:
     ended: np.ndarray
 
     @property
+    def diverged(self) -> bool:
+        """The flight ended because a state stopped being finite (:func:`diverged_reason`)."""
+        return DIVERGED in self.reason
+
+    @property
     def n(self) -> int:
         return int(self.x.shape[1])
 
@@ -87,6 +94,11 @@ class Result:
     def final(self, name: str) -> np.ndarray:
         """The last sample of ``name`` for every vehicle, (n,)."""
         return np.array([self.signal(name, i)[-1] for i in range(self.n)])
+
+
+def diverged_reason(vehicle: int, t: float) -> str:
+    """The end of a flight at a state that stopped being finite, in words (both loops say it alike)."""
+    return f"vehicle {vehicle}: {DIVERGED} at t = {t:g} s"
 
 
 def write_csv(result: Result, path: Path, vehicle: int = 0) -> Path:

@@ -28,7 +28,7 @@ import numpy as np
 from derive.model import Model
 from derive.sim.plant import Plant
 from derive.sim.record import Recorder
-from derive.sim.result import Result, euler_from_quaternion
+from derive.sim.result import Result, diverged_reason, euler_from_quaternion
 
 __all__ = ["FlightStart", "cutoff_reason", "euler_from_quaternion", "simulate", "start_flight", "start_recording"]
 
@@ -188,7 +188,7 @@ def simulate(
         t_now = (k + 1) / controller.rate
         if diverged:
             bad = int(np.flatnonzero(~np.all(np.isfinite(x), axis=1))[0])
-            reason = f"vehicle {bad}: the state stopped being finite at t = {t_now:g} s"
+            reason = diverged_reason(bad, t_now)
             ended[np.isnan(ended)] = t_now
             break
         if cutoff is not None:

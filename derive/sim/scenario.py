@@ -55,6 +55,7 @@ from derive.params import OPTION_SECTIONS, PARAMS
 from derive.sim import control, references, sensors, wind
 from derive.sim.errors import ScenarioError
 from derive.sim.plant import Plant
+from derive.sim.record import Recorder, csv_columns
 from derive.sim.result import Result, write_csv
 from derive.sim.run import simulate
 from derive.wording import did_you_mean, shown
@@ -152,13 +153,32 @@ class Scenario:
         rename = {"psi_rate": self.model.rate_names[2]}
         return {rename.get(k, k): np.array([float(np.mean(r[k])) for r in rows]) for k in rows[0]}
 
-    def run(self, *, backend: str = "c", progress: bool | None = None) -> Result:
-        """Fly the scenario once."""
+    def run(self, *, backend: str = "c", progress: bool | None = None, recorder: Recorder | None = None) -> Result:
+        """Fly the scenario once; ``recorder`` says where the samples go (default: all kept in the
+        :class:`Result`; see :class:`derive.sim.record.Recorder` for a CSV streamed as it flies)."""
         return simulate(
             self.plant(backend), self.x0, self.controller(), self.duration,
             reference=self.reference(), wind=self.wind(), sensors=self.sensors(),
             record_rate=self.record_rate, progress=progress, label=self.name, seed=self.seed,
+            recorder=recorder,
         )  # fmt: skip
+
+    @property
+    def records(self) -> int:
+        """Samples a flight to the end records: every ``1 / record_rate`` s from 0 and the final state."""
+        return math.floor(self.duration * self.record_rate + 1e-9) + 1 + 1
+
+    def csv_size(self) -> tuple[int, int]:
+        """(rows, at most how many bytes) of the flight's CSV: a number takes at most 24 characters in
+        ``repr`` (``-1.2345678901234567e-308``) and one separator."""
+        names = csv_columns(self.model.state_names, self.model.input_names, self.model.output_names)[0]
+        return self.records + 1, (self.records + 1) * 25 * (len(names) + 1)
+
+    def units(self) -> dict[str, str]:
+        """The unit of every CSV column, as the model declares it (``t`` in s)."""
+        declared = {q.name: q.unit for q in (*self.model.outputs, *self.model.inputs, *self.model.states)}
+        names = csv_columns(self.model.state_names, self.model.input_names, self.model.output_names)[0]
+        return {"t": "s", **{name: declared[name] for name in names}}
 
 
 def run(name_or_path: str | Path, **kwargs) -> Result:
