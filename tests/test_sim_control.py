@@ -121,12 +121,12 @@ def test_setpoints_from_a_toml_table():
 @pytest.mark.parametrize(
     "cfg, message",
     [
-        ({"W": 1.0}, r"reference: unknown axis 'W'; the axes are X, Y, Z"),
+        ({"W": 1.0}, r'reference: unknown axis "W"; the axes are X, Y, Z'),
         ({"Z": {"time": 1, "value": 2}}, r"reference\.Z: missing key 'type'"),
-        ({"Z": {"type": "sine"}}, r"reference\.Z\.type: unknown type 'sine'; choose one of constant, step"),
+        ({"Z": {"type": "sine"}}, r'reference\.Z\.type: unknown type "sine"; choose one of constant, step'),
         ({"Z": {"type": "step", "value": 2}}, r"reference\.Z: a step needs the key\(s\) time"),
         ({"Z": {"type": "step", "time": 1, "value": 2, "valu": 3}},
-         r"reference\.Z: unknown key\(s\) 'valu' for a step"),
+         r'reference\.Z: unknown key\(s\) "valu" \(did you mean "value"\?\) for a step'),
         ({"X": {"type": "waypoints", "times": [0, 2, 1], "values": [0, 1, 2]}},
          r"reference\.X: Waypoints: times must increase strictly, but times\[2\] = 1 follows times\[1\] = 2"),
         ({"X": {"type": "waypoints", "times": [0, 1], "values": [0]}},
@@ -137,9 +137,9 @@ def test_setpoints_from_a_toml_table():
          r"reference\.phi: Pulses: plateau 0 ends at 2 s, not after"),
         ({"phi": {"type": "pulses", "plateaus": [[0, 4, 0.1], [3, 5, 0.2]]}},
          r"reference\.phi: Pulses: plateau 1 starts at 3 s, before plateau 0 ends at 4 s"),
-        ({"Z": "high"}, r"reference\.Z: expected a number or a table with a 'type', got 'high'"),
+        ({"Z": "high"}, r"reference\.Z: expected a number or a table with a 'type', got \"high\""),
         ({"Z": {"type": "step", "time": True, "value": 1}},
-         r"reference\.Z: Step: time must be a number, got True"),
+         r"reference\.Z: Step: time must be a number, got true"),
         ({"Z": math.inf}, r"reference\.Z must be finite, got inf"),
         ({"psi": {"type": "ramp", "start": 5, "slope": 1, "end": 2}},
          r"reference\.psi: Ramp: end 2 s is before start 5 s"),
@@ -513,8 +513,8 @@ def test_controllers_from_toml_tables():
     "cfg, message",
     [
         ({"rate": 500}, r"controller: missing key 'type'; choose one of pid, lqr, open_loop"),
-        ({"type": "mpc"}, r"controller\.type: unknown controller 'mpc'"),
-        ({"type": "pid", "gain": {}}, r"controller: unknown key\(s\) 'gain' for type 'pid'"),
+        ({"type": "mpc"}, r'controller\.type: unknown controller "mpc"'),
+        ({"type": "pid", "gain": {}}, r'controller: unknown key\(s\) "gain" \(did you mean "gains"\?\) for type "pid"'),
         ({"type": "pid", "rate": 0}, r"controller\.rate must be a positive number, got 0"),
         (
             {"type": "pid", "current_limit": -5},
@@ -522,7 +522,7 @@ def test_controllers_from_toml_tables():
         ),
         (
             {"type": "pid", "preset": "px4"},
-            r"controller\.preset: unknown preset 'px4'; choose one of default, tutorial",
+            r'controller\.preset: unknown preset "px4"; choose one of default, tutorial',
         ),
         (
             {"type": "pid", "gains": {"heave": {}}},
@@ -530,7 +530,7 @@ def test_controllers_from_toml_tables():
         ),
         (
             {"type": "pid", "gains": {"roll": {"kq": 1}}},
-            r"controller\.gains\.roll: unknown key\(s\) 'kq'; a loop has kp",
+            r'controller\.gains\.roll: unknown key\(s\) "kq"; a loop has kp',
         ),
         (
             {"type": "pid", "gains": {"roll": {"kp": -1}}},
@@ -542,7 +542,7 @@ def test_controllers_from_toml_tables():
         ),
         (
             {"type": "lqr", "scales": {"angle": 0.1}},
-            r"controller\.scales: unknown scale 'angle'; the scales are position",
+            r'controller\.scales: unknown scale "angle"; the scales are position',
         ),
         ({"type": "lqr", "Q": "eye"}, r"controller\.Q: expected the diagonal as a list of numbers"),
         ({"type": "open_loop"}, r"controller: an open_loop controller needs the key 'commands'"),

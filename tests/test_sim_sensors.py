@@ -272,19 +272,19 @@ def test_from_config_maps_kinds_to_outputs_by_name():
 @pytest.mark.parametrize(
     ("cfg", "match"),
     [
-        ({"gyro": {"preset": "bmi088", "rate": 1000}}, r"sensors\.gyro\.preset: unknown preset 'bmi088'"),
+        ({"gyro": {"preset": "bmi088", "rate": 1000}}, r'sensors\.gyro\.preset: unknown preset "bmi088"'),
         (
             {"gyro": {"preset": "mpu6000", "rate": 1000, "nosie_density": 1}},
-            r"sensors\.gyro: unknown key 'nosie_density'",
+            r'sensors\.gyro: unknown key "nosie_density"',
         ),
-        ({"baro": {"rate": 50, "noise_density": 1}}, r"sensors\.baro: unknown sensor kind 'baro'"),
+        ({"baro": {"rate": 50, "noise_density": 1}}, r'sensors\.baro: unknown sensor kind "baro"'),
         ({"gyro": {"preset": "mpu6000", "rate": 0}}, r"sensors\.gyro\.rate: must be a positive number"),
         ({"gyro": {"preset": "mpu6000"}}, r"sensors\.gyro: missing key 'rate'"),
         ({"gyro": {"rate": 1000, "noise_density": -1e-4}}, r"sensors\.gyro: noise_density must be >= 0"),
         ({"gyro": {"rate": 1000}}, r"sensors\.gyro: missing key 'noise_density'"),
         (
             {"mocap": {"preset": "mpu6000", "rate": 100}},
-            r"sensors\.mocap\.preset: preset 'mpu6000' has no 'mocap'",
+            r'sensors\.mocap\.preset: preset "mpu6000" has no "mocap"',
         ),
         (
             {"gyro": {"rate": 1000, "noise_density": [1e-4, 1e-4]}},

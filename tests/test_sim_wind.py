@@ -243,15 +243,15 @@ def test_from_config_builds_each_profile_and_sums_a_list():
 @pytest.mark.parametrize(
     ("cfg", "match"),
     [
-        ({"type": "tornado"}, r"wind\.type: unknown type 'tornado'"),
+        ({"type": "tornado"}, r'wind\.type: unknown type "tornado"'),
         ({"velocity": [1, 0, 0]}, r"wind: missing key 'type'"),
         (
             {"type": "gust", "start": 5, "amplitude": [0, 4, 0]},
-            r"wind: missing key 'duration' for type 'gust'",
+            r'wind: missing key "duration" for type "gust"',
         ),
         (
             {"type": "constant", "velocity": [1, 0, 0], "speed": 3},
-            r"wind: unknown key 'speed' for type 'constant'",
+            r'wind: unknown key "speed" for type "constant"',
         ),
         ({"type": "constant", "velocity": [1, 0]}, r"wind: velocity must have 3 components, got 2"),
         ({"type": "constant", "velocity": [1, math.inf, 0]}, r"wind: velocity\[1\] must be finite"),
@@ -267,7 +267,7 @@ def test_from_config_builds_each_profile_and_sums_a_list():
             r"wind: sigma\[1\] must be > 0",
         ),
         ({"type": "dryden", "altitude": 500, "airspeed": 5, "w20": 7.7}, r"not below 1000 ft"),
-        ([{"type": "constant", "velocity": [1, 0, 0]}, {"type": "gust"}], r"wind\[1\]: missing key 'start'"),
+        ([{"type": "constant", "velocity": [1, 0, 0]}, {"type": "gust"}], r'wind\[1\]: missing key "start"'),
     ],
 )
 def test_bad_configs_are_rejected_with_their_own_message(cfg, match):

@@ -21,8 +21,8 @@ from derive import catalog
 from derive.cli import main
 from derive.sim import plots
 from derive.sim.record import DIGEST_BUCKETS, Recorder
-from derive.sim.scenario import load_scenario
 from derive.sim.result import write_csv
+from derive.sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -261,7 +261,7 @@ def test_a_long_record_keeps_a_bounded_digest_with_every_extreme():
             if start <= k < start + chunk:
                 x[k - start, 0, 0] = v
         recorder.add(t, x, np.zeros((chunk, 1, 1)), np.zeros((chunk, 1, 0)))
-    t, x, u, y = recorder.arrays()
+    t, x, _, _ = recorder.arrays()
     assert len(t) <= DIGEST_BUCKETS * (3 * 3 + 1) + 1 and len(t) < n_samples / 50
     assert t[0] == 0.0 and t[-1] == pytest.approx((n_samples - 1) * 1e-3)
     assert np.all(np.diff(t) > 0)
