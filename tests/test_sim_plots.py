@@ -3,7 +3,9 @@
 The results are made up (seeded curves under the names of real models), so the tests check what the
 module promises rather than a flight: which files appear, their pixel size, byte-for-byte
 reproducibility (again, and in a fresh process with another hash seed), that a failure leaves no
-file behind, and the two pieces of arithmetic it does (units by name, Euler angles from quaternions).
+file behind, the two pieces of arithmetic it does (units by name, Euler angles from quaternions),
+and, on the drawn figures before they are encoded, the scales (a floor on each panel's span, no
+offsets) and that coinciding lines stay distinguishable.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import matplotlib.colors
 import matplotlib.image
 import numpy as np
 import pytest
@@ -269,3 +272,107 @@ def test_failing_replace_leaves_no_temporary(models, tmp_path, monkeypatch):
     with pytest.raises(OSError, match="no rename"):
         plots.figures(synthetic(models["rigid_x_real"], k=300), tmp_path, "s")
     assert files(tmp_path) == set()
+
+
+# -- the drawn figures: scales and coinciding lines ---------------------------------------------
+
+
+def drawn(result: Result, **kwargs) -> dict[str, Figure]:
+    """The figures of ``result`` by kind, drawn as :func:`plots.figures` draws them, neither encoded
+    nor written (the keyword arguments are those of figures)."""
+
+    def render(fig: Figure) -> Figure:
+        fig.canvas.draw()  # ticks, formatters and the pixel buffer, under the figures' style
+        return fig
+
+    return plots._rendered(
+        result, "s", kwargs.get("vehicle", 0), kwargs.get("references"), kwargs.get("param_names"), render
+    )
+
+
+def panel(fig: Figure, title: str):
+    """The axes of ``fig`` titled ``title``."""
+    (ax,) = [ax for ax in fig.axes if ax.get_title(loc="left") == title]
+    return ax
+
+
+def test_round_off_is_drawn_flat_over_the_panels_floor(models):
+    """Attitude round-off (4e-15 deg) spans the 1 deg floor about its midpoint, drawn flat; a panel of
+    real motion (the climb to 2 m) keeps matplotlib's own limits."""
+    model = models["rigid_x_real"]
+    result = synthetic(model, k=300)
+    rng = np.random.default_rng(3)
+    for name in ("phi", "theta", "psi"):
+        result.x[:, 0, model.state_names.index(name)] = np.radians(4e-15 * rng.uniform(-1, 1, len(result.t)))
+    figure = drawn(result)["states"]
+    ax = panel(figure, "attitude")
+    bottom, top = ax.get_ylim()
+    assert top - bottom == pytest.approx(plots._MIN_SPANS["deg"])
+    assert (bottom + top) / 2 == pytest.approx(0.0, abs=1e-14)
+    assert ax.get_yticks().max() - ax.get_yticks().min() >= 0.5  # ticks like -0.4 .. 0.4, not 1e-15
+    for line in ax.get_lines():
+        pixels = ax.transData.transform(np.column_stack(line.get_data()))[:, 1]
+        assert np.ptp(pixels) < 1e-6  # flat: the round-off is far below a pixel
+    position = panel(figure, "position")
+    low, high = position.dataLim.y0, position.dataLim.y1
+    assert high - low > 2.0
+    np.testing.assert_allclose(position.get_ylim(), (low - 0.05 * (high - low), high + 0.05 * (high - low)))
+
+
+def test_no_axis_has_an_offset(models):
+    """Rotor speeds within 0.05 rad/s of 2491.6 rad/s (the endurance flight's hover) read 2490, 2492
+    ..., not +2.491e3; no axis of any figure (the 3-D trajectory's too) shows an offset."""
+    model = models["quat_x_dc"]
+    result = synthetic(model, k=300)
+    for i, name in enumerate(n for n in model.state_names if n.startswith("Omega")):
+        result.x[:, 0, model.state_names.index(name)] = 2491.6 + 0.05 * np.sin(result.t + i)
+    figures = drawn(result, param_names=model.param_names)
+    for kind, figure in figures.items():
+        for ax in figure.axes:
+            for axis in (ax.xaxis, ax.yaxis, getattr(ax, "zaxis", None)):
+                if axis is not None:
+                    assert axis.get_major_formatter().get_offset() == "", (kind, ax.get_title(loc="left"))
+    rotors = panel(figures["rotors"], "rotor speeds (states)")
+    ticks = [float(t.get_text().replace("\N{MINUS SIGN}", "-")) for t in rotors.get_yticklabels()]
+    assert ticks and all(2480 < tick < 2500 for tick in ticks), ticks
+
+
+def colour_pixels(figure: Figure, ax, colour: str) -> int:
+    """How many pixels inside ``ax`` are (nearly) ``colour``."""
+    image = np.asarray(figure.canvas.buffer_rgba())[..., :3].astype(int)
+    x0, y0, x1, y1 = (round(v) for v in ax.get_window_extent().extents)
+    height = image.shape[0]
+    inside = image[height - y1 : height - y0, x0:x1]
+    target = np.round(np.array(matplotlib.colors.to_rgb(colour)) * 255)
+    return int((np.abs(inside - target).max(axis=-1) <= 12).sum())
+
+
+def test_coinciding_traces_are_distinguishable_and_labelled(models):
+    """Omega3 equal to Omega1 and Omega4 equal to Omega2 but for round-off are dashed on them, each
+    colour visible in the panel, and labelled so; distinct traces (Omega1, Omega2, and commands 1e-3
+    rad/s apart) are drawn solid and not labelled as coinciding."""
+    model = models["rigid_x_real"]
+    result = synthetic(model, k=300)
+    t, states, inputs = result.t, model.state_names, model.input_names
+    omega = {n: result.x[:, 0, states.index(n)] for n in ("Omega1", "Omega2", "Omega3", "Omega4")}
+    omega["Omega1"][:] = 400.0 + 20.0 * np.sin(t)
+    omega["Omega2"][:] = 380.0 + 10.0 * np.cos(t)
+    omega["Omega3"][:] = omega["Omega1"]
+    omega["Omega4"][:] = omega["Omega2"] + 1e-13
+    command = result.u[:, 0, inputs.index("Omega1_cmd")]
+    result.u[:, 0, inputs.index("Omega2_cmd")] = command + 1e-3
+    figure = drawn(result)["rotors"]
+    ax = panel(figure, "rotor speeds (states)")
+    lines = ax.get_lines()
+    assert [line.get_label() for line in lines] == [
+        "Omega1 (rad/s)", "Omega2 (rad/s)", "Omega3 (= Omega1)", "Omega4 (= Omega2)",
+    ]  # fmt: skip
+    assert [line.get_linestyle() for line in lines] == ["-", "-", "--", "--"]
+    np.testing.assert_array_equal(lines[2].get_ydata(), lines[0].get_ydata())  # drawn on the same path
+    for line in lines:
+        assert colour_pixels(figure, ax, line.get_color()) > 50, line.get_label()
+    legend = [text.get_text() for text in ax.get_legend().get_texts()]
+    assert legend == [line.get_label() for line in lines]
+    commands = panel(figure, "commands (inputs, held)")
+    assert all("=" not in line.get_label() for line in commands.get_lines())
+    assert {line.get_linestyle() for line in commands.get_lines()} == {"-"}

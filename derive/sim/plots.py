@@ -16,6 +16,14 @@ degrees). Positions are NED, so ``Z`` points down: the state panels draw ``Z`` a
 "down", and the trajectory draws altitude ``-Z``. The :class:`Result` carries no units, so they follow
 from the generated names (:func:`unit_of`; a test checks them against the models' declared units).
 
+Scales: no axis has an offset (rotor speeds read 2490, 2491, not ``+2.491e3``), and each panel spans
+at least a floor for its unit (:data:`_MIN_SPANS`: 1 deg, 0.1 m, 10 rad/s of rotor speed, ...),
+centred on its data, so that round-off (an attitude of 4e-15 deg) is drawn as a flat line rather
+than stretched into a signal; wider data keep matplotlib's limits. Lines of a panel that coincide
+(equal, or equal to within 1e-9 of the panel's span: round-off) do not hide each other: the first is
+drawn solid, the others dashed on it in turn so that every colour shows, and labelled
+``Omega3 (= Omega1)``.
+
 The figures are built on :class:`matplotlib.figure.Figure` with the Agg canvas: no display and no
 pyplot state. They are drawn with matplotlib's default style (a user's ``matplotlibrc`` does not
 change them), a fixed size and dpi and no software stamp, so the same result gives byte-identical
@@ -33,9 +41,10 @@ import os
 import re
 import tempfile
 import textwrap
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import matplotlib
 import matplotlib.style
@@ -69,8 +78,11 @@ _MARGINS: dict[str, dict[str, float]] = {
     "rotors": {"left": 0.075, "right": 0.8, "bottom": 0.1, "top": 0.91, "hspace": 0.3},
     "battery": {"left": 0.075, "right": 0.8, "bottom": 0.09, "top": 0.92, "hspace": 0.32},
 }
-#: Style over matplotlib's defaults.
-_RC = {"font.size": 9.0, "axes.grid": True, "grid.alpha": 0.35, "legend.fontsize": "small"}
+#: Style over matplotlib's defaults. No offset on any axis: ticks read 2490, 2491, not +2.491e3.
+_RC = {
+    "font.size": 9.0, "axes.grid": True, "grid.alpha": 0.35, "legend.fontsize": "small",
+    "axes.formatter.useoffset": False,
+}  # fmt: skip
 #: Units by generated name (full match), in the naming conventions of derive.model / derive.options.
 _UNITS: tuple[tuple[str, str], ...] = (
     (r"(mocap_)?[XYZ]", "m"),
@@ -82,6 +94,32 @@ _UNITS: tuple[tuple[str, str], ...] = (
     (r"I_batt", "A"),
     (r"q[wxyz]|soc|throttle\d+", "1"),
 )
+#: The least y-span of a panel, by the unit its lines are drawn in (angles in degrees), with the rotor
+#: speeds ``Omega<i>`` (and their commands) apart from the body rates: data that vary by less are
+#: drawn over this span about their midpoint, so round-off (an attitude of 4e-15 deg) or a constant
+#: shows as a flat line instead of being stretched to the panel's height. Each floor is orders of
+#: magnitude above round-off and small beside what a flight moves: 1 deg, 10 cm, 0.1 m/s, 0.01 rad/s
+#: of body rate (the tutorial's roll run turns at 0.0034 rad/s after 30 s), 10 rad/s of rotor speed
+#: (0.4 to 4 % of the hover speeds of the shipped scenarios, some 225 to 2500 rad/s), 0.1 V, 0.1 A,
+#: 0.01 of a ratio. Wider data keep matplotlib's limits. A panel of several units takes the largest
+#: of their floors; an unknown unit ("") has none.
+_MIN_SPANS: dict[str, float] = {
+    "m": 0.1,
+    "deg": 1.0,
+    "m/s": 0.1,
+    "rad/s": 0.01,
+    "rad/s, rotor": 10.0,
+    "m/s^2": 0.1,
+    "V": 0.1,
+    "A": 0.1,
+    "1": 0.01,  # quaternion, state of charge, throttle
+}
+#: Lines of a panel whose samples differ by at most this fraction of the panel's y-span (round-off,
+#: far below a pixel) coincide: each later one is labelled "= <first>" and drawn dashed on the first.
+_COINCIDE = 1e-9
+#: Dash length (points) of coinciding lines: the n lines of a group take turns along the trace, each
+#: one dash of this length in every n, so every colour shows.
+_DASH = 6.0
 #: Panels of the states figure: title, the state names it draws (those the model has).
 _GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("position", ("X", "Y", "Z")),
@@ -94,7 +132,9 @@ _ANGLES = ("phi", "theta", "psi")
 _QUATERNION = ("qw", "qx", "qy", "qz")
 _ROTOR_STATE = re.compile(r"Omega\d+")
 _ROTOR_COMMAND = re.compile(r"Omega\d+(_cmd)?|throttle\d+")
+_ROTOR_SPEED = re.compile(r"Omega\d+(_cmd|_meas)?")
 _DEG = 180.0 / math.pi
+_T = TypeVar("_T")
 
 
 def unit_of(name: str) -> str:
@@ -120,10 +160,19 @@ class _Line:
     """One signal of a panel. ``name`` is the signal's name: a reference of that name is drawn with it."""
 
     name: str
-    label: str
+    unit: str  # as drawn: "deg" for angles, "1" for a ratio
     values: np.ndarray
     scale: float = 1.0
     held: bool = False  # an input, held from its sample time on: drawn as steps
+    note: str = ""  # shown beside the unit: "down", "from q"
+
+    def label(self, same_as: _Line | None = None) -> str:
+        """The legend's label, ``"Z (m, down)"``; of a line that coincides with ``same_as``,
+        ``"Omega2 (= Omega1)"`` (with the unit only when it differs from that line's)."""
+        unit = self.unit if same_as is None or same_as.unit != self.unit else ""
+        note = f"= {same_as.name}" if same_as is not None else ""
+        shown = ", ".join(s for s in (unit if unit != "1" else "", self.note, note) if s)
+        return f"{self.name} ({shown})" if shown else self.name
 
 
 @dataclass(frozen=True)
@@ -138,17 +187,18 @@ class _Panel:
     #: References drawn here that are not a signal of the result (the yaw-rate setpoint ``psi_rate``).
     setpoints: tuple[str, ...] = ()
 
-
-def _label(name: str, unit: str, note: str = "") -> str:
-    shown = ", ".join(s for s in (unit if unit != "1" else "", note) if s)
-    return f"{name} ({shown})" if shown else name
+    @property
+    def floor(self) -> float:
+        """The least y-span of the panel: the largest of its lines' :data:`_MIN_SPANS` (0 if none)."""
+        kinds = ("rad/s, rotor" if _ROTOR_SPEED.fullmatch(line.name) else line.unit for line in self.lines)
+        return max((_MIN_SPANS.get(kind, 0.0) for kind in kinds), default=0.0)
 
 
 def _signal_line(result: Result, name: str, vehicle: int, held: bool = False, note: str = "") -> _Line:
     unit = unit_of(name)
     if unit == "rad":
-        return _Line(name, _label(name, "deg", note), result.signal(name, vehicle), _DEG, held)
-    return _Line(name, _label(name, unit, note), result.signal(name, vehicle), 1.0, held)
+        return _Line(name, "deg", result.signal(name, vehicle), _DEG, held, note)
+    return _Line(name, unit, result.signal(name, vehicle), 1.0, held, note)
 
 
 # -- what each figure shows ---------------------------------------------------------------------
@@ -164,7 +214,7 @@ def _states(result: Result, vehicle: int) -> list[_Panel]:
         if group == "attitude" and not present and all(n in names for n in _QUATERNION):
             q = np.column_stack([result.signal(n, vehicle) for n in _QUATERNION])
             angles = np.array(euler_from_quaternion(q))
-            lines = tuple(_Line(n, _label(n, "deg", "from q"), a, _DEG) for n, a in zip(_ANGLES, angles))
+            lines = tuple(_Line(n, "deg", a, _DEG, note="from q") for n, a in zip(_ANGLES, angles))
             panels.append(_Panel("attitude, ZYX Euler angles from the quaternion", "angle (deg)", lines))
         elif present:
             down = ("Z", "Z_dot")
@@ -278,26 +328,82 @@ def _figure(kind: str, result: Result, stem: str, vehicle: int) -> Figure:
     return fig
 
 
+def _leaders(panel: _Panel) -> list[int]:
+    """For each line of ``panel``, the index of the first line it coincides with (its own if none).
+
+    Lines coincide when both are drawn as steps or neither, their gaps (non-finite samples) are at
+    the same samples and their drawn values differ by at most :data:`_COINCIDE` times the panel's
+    y-span (the values' span, at least the panel's floor): identical traces, or identical but for
+    round-off.
+    """
+    drawn = [line.values * line.scale for line in panel.lines]
+    finite = np.concatenate([v[np.isfinite(v)] for v in drawn]) if drawn else np.empty(0)
+    span = max(panel.floor, float(finite.max() - finite.min()) if finite.size else 0.0)
+
+    def same(a: int, b: int) -> bool:
+        gaps = ~np.isfinite(drawn[a])
+        if panel.lines[a].held != panel.lines[b].held or not np.array_equal(gaps, ~np.isfinite(drawn[b])):
+            return False
+        return bool(np.all(np.abs(drawn[a][~gaps] - drawn[b][~gaps]) <= _COINCIDE * span))
+
+    leaders: list[int] = []
+    for j in range(len(drawn)):
+        leaders.append(next((i for i in range(j) if leaders[i] == i and same(i, j)), j))
+    return leaders
+
+
+def _floor_limits(axes: Sequence, floors: Sequence[float]) -> None:
+    """Widen each group of axes that share y to its largest floor, about its data's midpoint, when
+    matplotlib's limits (data and margins) span less; at the floor the two agree."""
+    done: set[int] = set()
+    for i, ax in enumerate(axes):
+        if i in done:
+            continue
+        group = [k for k, other in enumerate(axes) if k == i or ax.get_shared_y_axes().joined(ax, other)]
+        done.update(group)
+        floor = max(floors[k] for k in group)
+        low = min(axes[k].dataLim.y0 for k in group)
+        high = max(axes[k].dataLim.y1 for k in group)
+        bottom, top = ax.get_ylim()
+        if np.isfinite(low) and np.isfinite(high) and low <= high and top - bottom < floor:
+            middle = (low + high) / 2
+            ax.set_ylim(middle - floor / 2, middle + floor / 2)
+
+
 def _draw_panels(
     fig: Figure, t: np.ndarray, panels: Sequence[_Panel], references: Mapping[str, np.ndarray]
 ) -> None:
-    """One axes per panel over a shared time axis; each reference dashed in the colour of its signal."""
+    """One axes per panel over a shared time axis; each reference dashed in the colour of its signal.
+
+    Coinciding lines (:func:`_leaders`) take turns along their trace: the first is drawn solid and
+    each of the n - 1 others dashed on it, one dash of :data:`_DASH` points in every n, so that each
+    colour shows; they are labelled "= <first>" and drawn through the same samples. Each panel spans
+    at least its floor (:func:`_floor_limits`).
+    """
     panels = panels or [_Panel("", "", ())]
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     for i, (ax, panel) in enumerate(zip(axes, panels)):
         if panel.share_y_with_previous:
             ax.sharey(axes[i - 1])
+        leaders = _leaders(panel)
+        dashed = set()  # the coinciding lines after the first: the legend shows them plainly dashed
         for j, line in enumerate(panel.lines):
             style = {"color": f"C{j % 10}", "linewidth": 1.0}
-            keep = _keep(line.values)
-            drawstyle = "steps-post" if line.held else "default"
-            ax.plot(
+            group = [k for k, leader in enumerate(leaders) if leader == leaders[j]]
+            keep = _keep(np.column_stack([panel.lines[k].values for k in group]))
+            turn, first = group.index(j), panel.lines[leaders[j]]
+            # The dash pattern starts (n - turn) dashes in: this line's dash is the turn-th of n.
+            dashes = {"linestyle": ((len(group) - turn) * _DASH, (_DASH, (len(group) - 1) * _DASH))}
+            (drawn,) = ax.plot(
                 t[keep],
                 _shown(line.values * line.scale, keep),
-                drawstyle=drawstyle,
-                label=line.label,
+                drawstyle="steps-post" if line.held else "default",
+                label=line.label(first if turn else None),
                 **style,
+                **(dashes if turn else {}),
             )
+            if turn:
+                dashed.add(drawn)
             if line.name in references:
                 keep = _keep(references[line.name])
                 reference = _shown(references[line.name] * line.scale, keep)
@@ -309,11 +415,15 @@ def _draw_panels(
         if panel.level is not None:
             ax.axhline(panel.level[0], color="C3", linestyle=":", linewidth=1.2, label=panel.level[1])
         if panel.lines:
-            ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+            legend = ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+            for artist, handle in zip(ax.get_legend_handles_labels()[0], legend.legend_handles):
+                if artist in dashed:  # its own dashes could fall outside the handle's short line
+                    handle.set_linestyle((0.0, (_DASH / 2, _DASH / 4)))
         else:
             ax.text(0.5, 0.5, "no signals recorded", transform=ax.transAxes, ha="center", va="center")
         ax.set_title(panel.title, loc="left", fontsize="medium")
         ax.set_ylabel(panel.ylabel)
+    _floor_limits(axes, [panel.floor for panel in panels])
     axes[-1].set_xlabel("t (s)")
 
 
@@ -370,6 +480,47 @@ def _write(path: Path, data: bytes) -> Path:
     return path
 
 
+def _rendered(
+    result: Result,
+    stem: str,
+    vehicle: int,
+    references: Mapping[str, np.ndarray] | None,
+    param_names: Sequence[str] | None,
+    render: Callable[[Figure], _T],
+) -> dict[str, _T]:
+    """The checks and drawing of :func:`figures`: each figure drawn and passed to ``render`` (which
+    encodes it: :func:`_png`) under the figures' style, by kind. Nothing is written."""
+    if not 0 <= vehicle < result.n:
+        raise ValueError(f"{result.model}: vehicle {vehicle} out of range: the result has {result.n}")
+    t = np.asarray(result.t, dtype=float)
+    refs = {name: np.asarray(v, dtype=float) for name, v in (references or {}).items()}
+    for name, samples in refs.items():
+        if samples.shape != t.shape:
+            raise ValueError(
+                f"reference {name!r}: shape {samples.shape}, expected {t.shape}: samples at result.t"
+            )
+    plans = {"states": _states(result, vehicle), "trajectory": [], "rotors": _rotors(result, vehicle)}
+    if "V_batt" in result.names():
+        plans["battery"] = _battery(result, vehicle, _cutoff(result, vehicle, param_names))
+    drawn = {line.name for panels in plans.values() for panel in panels for line in panel.lines}
+    drawn |= {name for panels in plans.values() for panel in panels for name in panel.setpoints}
+    unknown = sorted(set(refs) - drawn)
+    if unknown:
+        raise ValueError(
+            f"{result.model}: no panel draws {', '.join(unknown)}; references apply to {', '.join(sorted(drawn))}"
+        )
+    rendered: dict[str, _T] = {}
+    with matplotlib.style.context("default"), matplotlib.rc_context(_RC):
+        for kind, panels in plans.items():
+            fig = _figure(kind, result, stem, vehicle)
+            if kind == "trajectory":
+                _draw_trajectory(fig, result, vehicle, refs)
+            else:
+                _draw_panels(fig, t, panels, refs)
+            rendered[kind] = render(fig)
+    return rendered
+
+
 def figures(
     result: Result,
     out_dir: Path,
@@ -409,34 +560,7 @@ def figures(
         parameter names that do not match ``result.params``, or no finite position to draw. Nothing
         is written then: every figure is rendered before the first file is written.
     """
-    if not 0 <= vehicle < result.n:
-        raise ValueError(f"{result.model}: vehicle {vehicle} out of range: the result has {result.n}")
-    t = np.asarray(result.t, dtype=float)
-    refs = {name: np.asarray(v, dtype=float) for name, v in (references or {}).items()}
-    for name, samples in refs.items():
-        if samples.shape != t.shape:
-            raise ValueError(
-                f"reference {name!r}: shape {samples.shape}, expected {t.shape}: samples at result.t"
-            )
-    plans = {"states": _states(result, vehicle), "trajectory": [], "rotors": _rotors(result, vehicle)}
-    if "V_batt" in result.names():
-        plans["battery"] = _battery(result, vehicle, _cutoff(result, vehicle, param_names))
-    drawn = {line.name for panels in plans.values() for panel in panels for line in panel.lines}
-    drawn |= {name for panels in plans.values() for panel in panels for name in panel.setpoints}
-    unknown = sorted(set(refs) - drawn)
-    if unknown:
-        raise ValueError(
-            f"{result.model}: no panel draws {', '.join(unknown)}; references apply to {', '.join(sorted(drawn))}"
-        )
-    rendered: dict[str, bytes] = {}
-    with matplotlib.style.context("default"), matplotlib.rc_context(_RC):
-        for kind, panels in plans.items():
-            fig = _figure(kind, result, stem, vehicle)
-            if kind == "trajectory":
-                _draw_trajectory(fig, result, vehicle, refs)
-            else:
-                _draw_panels(fig, t, panels, refs)
-            rendered[kind] = _png(fig)
+    rendered: dict[str, bytes] = _rendered(result, stem, vehicle, references, param_names, _png)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     return [_write(out_dir / f"{stem}_{kind}.png", data) for kind, data in rendered.items()]
