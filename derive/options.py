@@ -321,7 +321,8 @@ def dc_motors_on_battery(model: Model, electrical_lag: bool = False) -> Model:
         states=states + coils + (soc,),
         rhs=(*speed_rates, *current_rates, charge_rate),
         inputs=throttles,
-        params=option_parameters(*sections) + option_parameters("n_cells", "Q_batt", "R_int", "V_cutoff"),
+        params=option_parameters(*sections)
+        + option_parameters("n_cells", "Q_batt", "R_int", "V_cutoff", "t_cutoff"),
         outputs=(
             Quantity("V_batt", "V", "battery terminal voltage", "V_{batt}"),
             Quantity("I_batt", "A", "battery current", "I_{batt}"),
@@ -335,7 +336,8 @@ def dc_motors_on_battery(model: Model, electrical_lag: bool = False) -> Model:
             + ("" if electrical_lag else "; L -> 0 (the electrical time constant far below the mechanical one)"),
             (
                 "battery: V_batt = n_cells OCV(soc) - R_int I (ArduPilot SITL LiPo OCV table), soc' = -I / Q, "
-                "I = sum D_i i_i (lossless ESCs); the flight ends at V_cutoff (enforced by the simulation)"
+                "I = sum D_i i_i (lossless ESCs); the motors stop once V_batt has stayed below V_cutoff for "
+                "t_cutoff, or at soc 0 (enforced by the simulation)"
             ),
             "Ixx, Iyy, Izz are the whole vehicle's inertia (rotors included), Jr one rotor's spin inertia",
             "the rotors' angular acceleration reacts on the frame: I w' gains -dh/dt",

@@ -174,8 +174,14 @@ OPTION_SECTIONS: dict[str, tuple[Parameter, ...]] = {
             low=0.0, high=10.0, reason="0 is an ideal source; small LiPo packs are 0.01 to 0.2 ohm",
         ),
         Parameter(
-            "V_cutoff", "V", "cut-off voltage of the pack (the flight ends below it)", "V_{cutoff}",
+            "V_cutoff", "V", "cut-off voltage of the pack (the flight ends below it, after t_cutoff)", "V_{cutoff}",
             dimension="voltage", low=0.5, high=100.0, reason="about 3 to 3.5 V per cell",
+        ),
+        Parameter(
+            "t_cutoff", "s", "time V_batt must stay below V_cutoff before the cut-off", "t_{cutoff}",
+            dimension="time", may_be_zero=True, low=0.0, high=600.0,
+            reason="0 cuts off at the first sample below (ArduPilot's 0 disables the check instead); its "
+            "BATT_LOW_TIMER is 10 s by default within 0 to 120 s; 600 s outlasts many packs' whole flight",
         ),
     ),
     "motor": (
