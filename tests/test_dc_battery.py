@@ -1,13 +1,18 @@
-"""DC motors on a battery (derive/options.py, model quat_x_dc) against closed forms.
+"""DC motors on a battery (derive/options.py, model quat_x_dc) against closed forms, and the battery
+cut-off of the closed loop (derive/sim/run.py) against the rule it states.
 
 Independent sources: the steady state of the motor equations (a quadratic in the speed), the
 lossless-ESC power balance, the resistive battery model, and ArduPilot's LiPo open-circuit-voltage
-table (libraries/SITL/SIM_Battery.cpp), whose points are typed here.
+table (libraries/SITL/SIM_Battery.cpp), whose points are typed here. The cut-off tests take their
+expected end times from the recorded voltage and charge (recorded at every control step), by the
+rule: a vehicle cuts off once V_batt has been below V_cutoff at consecutive control samples for
+t_cutoff, or when its soc reaches 0.
 """
 
 from __future__ import annotations
 
 import math
+import tomllib
 
 import numpy as np
 import pytest
@@ -18,6 +23,9 @@ from derive.airframes import builtin_airframe
 from derive.catalog import build, default_airframe
 from derive.options import dc_motors_with_inductance
 from derive.physics import build_model
+from derive.sim.result import Result
+from derive.sim.run import simulate
+from derive.sim.scenario import parse_scenario
 
 NAME = "quat_x_dc"
 #: Rows of ArduPilot's SITL LiPo table (libraries/SITL/SIM_Battery.cpp, soc_table: percent -> volts per
@@ -146,3 +154,114 @@ def test_dc_rotor_spin_up_conserves_angular_momentum_about_body_z():
         assert omega_r > 100.0
         np.testing.assert_allclose(izz * state[model.index("r")], jr * omega_r, rtol=1e-9)
 
+
+
+# -- the battery cut-off in the closed loop (issue 28) ------------------------------------------------
+
+#: The control (and record) rate of the flights below (Hz).
+CONTROL_RATE = 250
+#: The issue's vehicle: the tutorial's airframe (its V_cutoff 8.325 V, t_cutoff 10 s) with a 50 g
+#: payload, hovering at 1 m under the cascaded PID from a full battery, every control step recorded.
+FLIGHT = """
+model = "quat_x_dc"
+airframe = "ferry_tutorial"
+duration = {duration}
+[overrides]
+m = {{ value = {mass!r}, unit = "kg", source = "test payload: the airframe's mass + 50 g" }}
+{overrides}
+[rates]
+plant = 1000
+control = {rate}
+record = {rate}
+[initial]
+Z = -1.0
+rotors = "hover"
+[controller]
+type = "pid"
+[reference]
+Z = {reference}
+"""
+#: The issue's climb: 2 m up at t = 1 s.
+CLIMB = '{ type = "step", time = 1.0, value = -3.0, initial = -1.0 }'
+#: Two climbs: 1 m at t = 1 s, 3 m at t = 3 s.
+STAIRS = '{ type = "waypoints", times = [0, 1, 3], values = [-1, -2, -5] }'
+
+
+def _fly(reference: str, duration: float, engine: str, **overrides: tuple[float, str]) -> Result:
+    """The issue's vehicle on ``reference`` (a [reference] Z entry), parameters overridden by
+    ``name=(value, unit)``, flown on ``engine``."""
+    mass = builtin_airframe("ferry_tutorial")["m"] + 0.05
+    lines = "\n".join(f'{k} = {{ value = {v!r}, unit = "{u}", source = "test" }}' for k, (v, u) in overrides.items())
+    text = FLIGHT.format(duration=duration, mass=mass, overrides=lines, rate=CONTROL_RATE, reference=reference)
+    sc = parse_scenario(tomllib.loads(text), "test flight", "test_flight")
+    return simulate(sc.plant(), sc.x0, sc.controller(), sc.duration, reference=sc.reference(),
+                    record_rate=sc.record_rate, engine=engine)  # fmt: skip
+
+
+def _runs(below: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) sample index of each run of consecutive True samples."""
+    runs, start = [], None
+    for j, flag in enumerate(below.tolist() + [False]):
+        if flag and start is None:
+            start = j
+        elif not flag and start is not None:
+            runs.append((start, j - 1))
+            start = None
+    return runs
+
+
+@pytest.mark.parametrize("engine", ["python", "c"])
+def test_a_momentary_sag_under_a_climb_step_does_not_end_the_flight(engine):
+    """The issue's case: the 2 m climb step draws a current spike that pulls V_batt below V_cutoff
+    (8.325 V) for a few milliseconds with the battery nearly full; cut off at the first sample below,
+    the flight ended at t = 1.004 s. With the airframe's t_cutoff (ArduPilot's 10 s) it flies its
+    5 s and reaches 3 m."""
+    result = _fly(CLIMB, 5.0, engine)
+    v = result.signal("V_batt")
+    runs = _runs(v < 8.325)
+    assert runs and runs[0][0] == round(1.004 * CONTROL_RATE)  # the sag the old rule cut off at
+    assert all(last - first + 1 < 10 * CONTROL_RATE for first, last in runs)  # each shorter than 10 s
+    assert result.signal("soc")[runs[0][0]] > 0.99
+    assert result.reason == "end of the flight at t = 5 s"
+    assert result.ended[0] == result.t[-1] == 5.0
+    assert result.final("Z")[0] == pytest.approx(-3.0, abs=0.05)
+
+
+@pytest.mark.parametrize("engine", ["python", "c"])
+def test_the_timer_resets_when_the_voltage_recovers(engine):
+    """With V_cutoff 9.2 V and t_cutoff 0.2 s (50 control periods) the two climbs' current spikes sag
+    below V_cutoff for less than 0.2 s each and the voltage recovers in between: no cut-off, though
+    together they were below for longer than 0.2 s (a timer that did not reset would have cut off).
+    The second climb's sustained current then holds it below: the cut-off comes at the first sample
+    50 periods after that run began, and the single vehicle's flight ends there."""
+    periods = round(0.2 * CONTROL_RATE)
+    result = _fly(STAIRS, 6.0, engine, V_cutoff=(9.2, "V"), t_cutoff=(0.2, "s"))
+    t, v = result.t, result.signal("V_batt")
+    runs = _runs(v < 9.2)
+    cut = next(first + periods for first, last in runs if last - first >= periods)
+    earlier = [(first, last) for first, last in runs if last < cut - periods]
+    assert len(earlier) >= 2 and all(last - first < periods for first, last in earlier)
+    assert sum(last - first + 1 for first, last in earlier) > periods
+    assert result.ended[0] == result.t[-1] == t[cut] < 6.0
+    start = cut - periods
+    assert result.reason == (
+        f"battery cut-off: V_batt below V_cutoff 9.2000 V since t = {t[start]:g} s, for 0.2 s "
+        f"({v[cut]:.4f} V at t = {t[cut]:g} s)"
+    )
+
+
+@pytest.mark.parametrize("engine", ["python", "c"])
+def test_an_empty_battery_ends_the_flight_whatever_the_timer(engine):
+    """A 10 mAh pack (36 C, the smallest the loader takes) with V_cutoff 0.5 V and t_cutoff 600 s (the
+    lowest and the largest it takes): hovering drains it within seconds, the voltage sinks below
+    0.5 V but the timer would need 10 minutes; the flight ends at the first sample at which soc is
+    <= 0. The charge drawn up to there, the integral of the battery current, is the whole 36 C."""
+    result = _fly("-1.0", 20.0, engine, Q_batt=(10, "mAh"), V_cutoff=(0.5, "V"), t_cutoff=(600, "s"))
+    t, soc, v = result.t, result.signal("soc"), result.signal("V_batt")
+    assert soc[-1] <= 0.0 < soc[:-1].min()
+    assert v[-1] < 0.5
+    assert result.ended[0] == t[-1] < 20.0
+    assert result.reason.startswith(f"battery empty: soc reached 0 at t = {t[-1]:g} s")
+    drawn = np.trapezoid(result.signal("I_batt"), t)
+    assert drawn == pytest.approx(36.0 * (soc[0] - soc[-1]), rel=5e-3)
+    assert soc[0] - soc[-1] == pytest.approx(1.0, abs=1e-5)

@@ -75,19 +75,23 @@ def test_lqr_recovers_every_model_from_a_0_3_rad_attitude_error(name):
 
 
 def test_battery_endurance_flight_ends_at_the_cut_off():
-    """Hover on the tutorial's 0.7 Ah 3S pack (quat_x_dc) until the terminal voltage crosses the
-    cut-off (8.325 V): the flight ends there, says so, and the charge drawn (the integral of the
-    battery current) is what the state of charge lost, Q (1 - soc)."""
+    """Hover on the tutorial's 0.7 Ah 3S pack (quat_x_dc) until the terminal voltage has stayed below
+    the cut-off (8.325 V) for the airframe's t_cutoff (10 s): the flight ends there, says so, and the
+    charge drawn (the integral of the battery current) is what the state of charge lost,
+    Q (1 - soc). The voltage falls steadily, so it crossed 8.325 V once, 10 s before the end."""
     sc = load_scenario("battery_endurance")
     result = sc.run()
     assert result.reason.startswith("battery cut-off: V_batt")
-    assert "V_cutoff 8.3250 V" in result.reason
+    assert "V_cutoff 8.3250 V since t = " in result.reason and ", for 10 s (" in result.reason
     flight_time = result.ended[0]
     assert 30 < flight_time < sc.duration
     assert result.t[-1] == pytest.approx(flight_time)
     v = result.signal("V_batt")
-    assert v[-1] < 8.325 <= v[-2]  # it crossed the cut-off during the last control period
-    assert v[-1] > 8.325 - 0.01
+    low = v < 8.325
+    crossed = int(np.argmax(low))  # the first sample below (recorded at 2 Hz)
+    assert np.all(low[crossed:]) and crossed > 0
+    # the crossing check lies in (t[crossed - 1], t[crossed]]; the cut-off comes 10 s after it
+    assert result.t[crossed - 1] < flight_time - 10.0 <= result.t[crossed] + 1e-9
     q = sc.params[sc.model.param_names.index("Q_batt")]
     soc = result.signal("soc")
     drawn = np.trapezoid(result.signal("I_batt"), result.t)

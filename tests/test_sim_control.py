@@ -352,7 +352,9 @@ def test_speed_to_duty_current_limit_bounds_a_stalled_motor():
 
 def test_dc_vehicle_takes_off_from_rest_only_with_a_current_limit():
     """Stalled motors at the feed-forward's duty draw ~90 A each and pull V_batt below the cut-off at
-    once; with the ESC current limit the vehicle climbs to its setpoint."""
+    once; with the ESC current limit it stays above, and the vehicle climbs to its setpoint. The
+    cut-off here is at the first sample below (t_cutoff 0): the sag lasts only tens of milliseconds,
+    which the airframe's 10 s timer would ride out."""
     from derive.sim.run import simulate
 
     name = "quat_x_dc"
@@ -360,12 +362,15 @@ def test_dc_vehicle_takes_off_from_rest_only_with_a_current_limit():
     x0 = np.zeros(model.nx)
     x0[model.index("qw")], x0[model.index("soc")] = 1.0, 1.0
     setpoint = references.Setpoints({"Z": -1.0})
-    plain = simulate(plant_of(name), x0, CascadedPID(rate=RATE), 2.0, reference=setpoint)
+    p = params_of(name).copy()
+    p[model.param_names.index("t_cutoff")] = 0.0
+    plain = simulate(Plant(model, p, 1e-3), x0, CascadedPID(rate=RATE), 2.0, reference=setpoint)
     assert plain.reason.startswith("battery cut-off")
     limited = simulate(
-        plant_of(name), x0, CascadedPID(rate=RATE, current_limit=10.0), 2.0, reference=setpoint
+        Plant(model, p, 1e-3), x0, CascadedPID(rate=RATE, current_limit=10.0), 2.0, reference=setpoint
     )
     assert limited.reason.startswith("end of the flight")
+    assert limited.signal("V_batt").min() >= value(name, "V_cutoff")
     assert limited.final("Z")[0] == pytest.approx(-1.0, abs=0.05)
 
 

@@ -300,22 +300,29 @@ def _compare_in_order(ids: list[str]) -> int:
 # -- how a flight ends ------------------------------------------------------------------------------------
 
 
-def _dc_flight(capacities: list[float], engine: str) -> Result:
+def _dc_flight(capacities: list[float], engine: str, duration: float = 1.5, **columns: list[float]) -> Result:
+    """quat_x_dc hovering at 1 m with noisy battery and rotor-speed sensors; t_cutoff 0.1 s unless
+    ``columns`` (parameter name -> one value per vehicle) say otherwise."""
     name = "quat_x_dc"
     model = build(name)
     p = params_of(name, len(capacities))
     p[:, model.param_names.index("Q_batt")] = capacities
+    p[:, model.param_names.index("t_cutoff")] = 0.1
+    for parameter, values in columns.items():
+        p[:, model.param_names.index(parameter)] = values
     plant = Plant(model, p, 1e-3)
     kinds = {"battery": SENSORS["battery"], "rpm": SENSORS["rpm"]}
     bank = sensors.SensorBank(sensors.from_config(kinds, model.output_names), model.output_names, plant.n, 3)
-    return simulate(plant, start_of(name, plant.n), CascadedPID(rate=RATE, current_limit=10.0), 1.5,
+    x0 = start_of(name, max(plant.n, 2))[: plant.n]  # one vehicle: the first of two
+    return simulate(plant, x0, CascadedPID(rate=RATE, current_limit=10.0), duration,
                     reference=Setpoints({"Z": -1.0}), sensors=bank, engine=engine)  # fmt: skip
 
 
 def test_battery_cut_off_ends_both_at_the_same_step():
-    """A 10 A s battery (vehicle 0) empties at about 0.6 s: the same step, reason and readings in both
-    loops; the other vehicle flies on to the end, and with both batteries small the flight ends at
-    the second cut-off. (quat_x_dc: its inverse mixer and Euler angles round as in the first test.)"""
+    """A 10 A s battery (vehicle 0) sinks below V_cutoff at about 0.6 s and cuts off t_cutoff = 0.1 s
+    later: the same step, reason and readings in both loops; the other vehicle flies on to the end,
+    and with both batteries small the flight ends at the second cut-off. (quat_x_dc: its inverse
+    mixer and Euler angles round as in the first test.)"""
     one = [_dc_flight([10.0, 2520.0], engine) for engine in ("c", "python")]
     assert one[0].reason.startswith("battery cut-off") and one[0].ended[1] == 1.5
     assert 0.3 < one[0].ended[0] < 1.0
@@ -323,6 +330,43 @@ def test_battery_cut_off_ends_both_at_the_same_step():
     both = [_dc_flight([10.0, 12.0], engine) for engine in ("c", "python")]
     assert both[0].t[-1] == max(both[0].ended) < 1.5
     assert_same(*both, exact=False)
+
+
+#: Four vehicles, each battery's (Q_batt C, V_cutoff V, t_cutoff s) its own: the tutorial's pack
+#: with its 10 s timer, a 10 A s pack cut off at the first sample below 8.325 V, the same pack with a
+#: 0.3 s timer, and a 20 A s pack with a 0.5 V cut-off and a 600 s timer, which empties first.
+BATTERIES = {"Q_batt": [2520.0, 10.0, 10.0, 20.0], "V_cutoff": [8.325, 8.325, 8.325, 0.5],
+             "t_cutoff": [10.0, 0.0, 0.3, 600.0]}  # fmt: skip
+
+
+def test_per_vehicle_timers_end_both_loops_alike():
+    """Each vehicle's own V_cutoff and t_cutoff, in one flight: both loops end each vehicle at the same
+    step with the same reason and the same flight (the first flies to the end, the second cuts off
+    at its first sample below V_cutoff, the third 0.3 s after its voltage went below, the fourth when
+    its soc reaches 0, last), and a vehicle's motors are off from the control step that starts at
+    its cut-off on. Each vehicle flown alone: the same end and reason in both loops, the reason its own."""
+    capacities, others = BATTERIES["Q_batt"], {k: v for k, v in BATTERIES.items() if k != "Q_batt"}
+    batch = [_dc_flight(capacities, engine, 4.0, **others) for engine in ("c", "python")]
+    assert_same(*batch, exact=False)
+    assert batch[0].reason == batch[1].reason
+    assert np.array_equal(batch[0].ended, batch[1].ended)
+    ended = batch[0].ended
+    assert ended[0] == 4.0 and 0.3 < ended[1] < ended[2] < ended[3] < 4.0
+    assert batch[0].reason.startswith(f"battery empty: soc reached 0 at t = {ended[3]:g} s")
+    for i in (1, 2, 3):  # recorded at every control step: the motors off from the one at the cut-off on
+        off = batch[0].t >= ended[i]
+        throttles = batch[0].u[:, i, :4]
+        assert np.all(throttles[off] == 0.0) and np.any(throttles[~off][-1] > 0.0)
+    alone = []
+    for i, q in enumerate(capacities):
+        columns = {name: [values[i]] for name, values in others.items()}
+        flights = [_dc_flight([q], engine, 4.0, **columns) for engine in ("c", "python")]
+        assert flights[0].reason == flights[1].reason and flights[0].ended[0] == flights[1].ended[0]
+        alone.append(flights[0].reason)
+    assert alone[0] == "end of the flight at t = 4 s"
+    assert alone[1].startswith("battery cut-off") and ", for 0 s (" in alone[1]
+    assert alone[2].startswith("battery cut-off") and ", for 0.3 s (" in alone[2]
+    assert alone[3].startswith("battery empty: soc reached 0 at t = ")
 
 
 def test_diverging_state_ends_both_the_same_way(monkeypatch):

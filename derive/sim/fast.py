@@ -17,11 +17,12 @@ Python loop:
 
 The C then does what the loop of :func:`simulate` does, in its order: readings from the outputs at
 the end of the previous interval, the controller, the command limits, motors off past a battery
-cut-off, the record, the plant steps with the wind, the finite check, the cut-off check. The
-controller's arithmetic follows the numpy code operation by operation (numpy's NaN-propagating
-``maximum``, ``minimum`` and ``clip``, its ``remainder``), compiled without contraction
-(:data:`derive.sim.plant.CFLAGS`), so the results equal the Python loop's bit for bit where numpy
-itself computes as the C library does. They can differ in the last bits where it does not:
+cut-off, the record, the plant steps with the wind, the finite check, the cut-off check (each
+vehicle's timer of its time below ``V_cutoff``, and its state of charge: the rule
+:mod:`derive.sim.run` states). The controller's arithmetic follows the numpy code operation by
+operation (numpy's NaN-propagating ``maximum``, ``minimum`` and ``clip``, its ``remainder``),
+compiled without contraction (:data:`derive.sim.plant.CFLAGS`), so the results equal the Python
+loop's bit for bit where numpy itself computes as the C library does. They can differ in the last bits where it does not:
 
 * matrix products, which numpy hands to BLAS (blocked sums with fused multiply-adds, in an order
   that even depends on the batch size): the LQR's ``e @ K.T`` and the inverse mixer of models
@@ -133,6 +134,8 @@ FLIGHT = (
     ("const double *", "reference", "(steps, n, NREF) setpoints"),
     ("const unsigned char *", "referenced", "(steps, NREF) the reference has axis a at step k"),
     ("const double *", "v_cutoff", "(n,) battery cut-off voltages; NULL: no battery"),
+    ("const double *", "t_cutoff", "(n,) time V_batt must stay below v_cutoff before the cut-off (s)"),
+    ("int *", "below", "(n,) the check (control step + 1) since which V_batt < v_cutoff; -1: not below"),
     ("unsigned char *", "stopped", "(n,) motors off past the cut-off"),
     ("double *", "ended", "(n,) time of each vehicle's cut-off"),
     ("double *", "x_rec", "(records, n, NX) recorded states"),
@@ -143,6 +146,7 @@ FLIGHT = (
     ("int", "cutoff_step", "out: the last step of the block at which batteries cut off (-1: none)"),
     ("int", "cutoff_vehicle", "out: the first vehicle that cut off at it"),
     ("double", "cutoff_voltage", "out: its V_batt then"),
+    ("int", "cutoff_empty", "out: 1 when its soc reached 0, 0 when its V_batt stayed low for t_cutoff"),
 )
 _CTYPES = {"int": ctypes.c_int, "unsigned": ctypes.c_uint, "double": ctypes.c_double}
 
@@ -269,6 +273,7 @@ def template_context(model: Model) -> dict:
             for kind, layout in layouts.items()
         ],
         "v_batt_output": model.output_names.index("V_batt") if "V_batt" in model.output_names else None,
+        "soc_state": model.index("soc") if "soc" in model.state_names else None,
         "pid_constants": list(PID_CONSTANTS),
         "pid_state": list(PID_STATE),
         "controllers": CONTROLLERS,
@@ -498,15 +503,19 @@ def fly(
     ended = np.full(n, np.nan)
     stopped = np.zeros(n, dtype=bool)
     low, high = (np.ascontiguousarray(a, dtype=np.float64) for a in (plant.command_low, plant.command_high))
-    v_cutoff = None if cutoff is None else np.ascontiguousarray(cutoff[1], dtype=np.float64)
+    below = np.full(n, -1, dtype=np.intc)  # as the Python loop's timers
+    v_cutoff, t_cutoff = (
+        (None, None) if cutoff is None
+        else (np.ascontiguousarray(a, dtype=np.float64) for a in (cutoff.v_cutoff, cutoff.t_cutoff))
+    )  # fmt: skip
     covered = None if sensors is None else sensors.covered
     arrays = {"x": x, "u": u, "p": plant.params, "y_true": y_true, "y": y, "low": low, "high": high,
               "common": common, "own": own, "state": state, "stopped": stopped, "ended": ended,
-              "x_rec": x_rec, "u_rec": u_rec, "y_rec": y_rec}  # fmt: skip
+              "below": below, "x_rec": x_rec, "u_rec": u_rec, "y_rec": y_rec}  # fmt: skip
     flight = _Flight(
         n=n, substeps=substeps, record_every=record_every, flags=plant.flags, dt=dt, rate=rate,
         controller=kind, mode=mode, covered=_pointer(covered), v_cutoff=_pointer(v_cutoff),
-        **{name: a.ctypes.data for name, a in arrays.items()},
+        t_cutoff=_pointer(t_cutoff), **{name: a.ctypes.data for name, a in arrays.items()},
     )  # fmt: skip
     sim_fly = _library(model).sim_fly
     sim_fly.argtypes, sim_fly.restype = [ctypes.POINTER(_Flight)], ctypes.c_int
@@ -534,9 +543,12 @@ def fly(
         flight.k0, flight.steps = k0, steps
         done = sim_fly(ctypes.byref(flight))
         status = flight.status
-        if flight.cutoff_step >= 0:
-            first, t_cut = flight.cutoff_vehicle, (flight.cutoff_step + 1) / rate
-            reason = cutoff_reason(flight.cutoff_voltage, cutoff[1][first], t_cut)
+        if flight.cutoff_step >= 0:  # a stopped vehicle's timer stays as it was at its cut-off
+            first = flight.cutoff_vehicle
+            reason = cutoff_reason(
+                flight.cutoff_step + 1, int(below[first]), rate, flight.cutoff_voltage, float(v_cutoff[first]),
+                bool(flight.cutoff_empty),
+            )  # fmt: skip
         k0 += done
         if status == STATUS["diverged"]:
             reason = f"vehicle {flight.vehicle}: the state stopped being finite at t = {k0 / rate:g} s"

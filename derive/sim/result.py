@@ -45,7 +45,8 @@ class Result:
     y : (K, n, ny) outputs at ``t`` as the sensors delivered them (noise, bias, sample and hold).
     state_names, input_names, output_names : the model's generated names.
     params : (n, npar) the parameters flown.
-    reason : why the flight ended (the scenario's end, a battery cut-off, a diverged state).
+    reason : why the flight ended (the scenario's end, a battery cut-off or an empty battery, a
+        diverged state).
     ended : (n,) time (s) at which each vehicle's flight ended (the last sample time when it flew
         to the end).
     """

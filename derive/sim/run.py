@@ -11,9 +11,20 @@ hold). At each control instant ``t_k``:
    the wind profile fills the wind inputs at every plant step, and the compiled plant advances to
    ``t_{k+1}`` in one call, with the ground and the angle wrapping applied after every step.
 
-The flight ends at the scenario's duration, at a battery cut-off (the terminal voltage ``V_batt``
-below the parameter ``V_cutoff``: the motors stop, and a single vehicle's flight ends there), or
-when a state stops being finite; :attr:`Result.reason` says which.
+The flight ends at the scenario's duration, at a battery cut-off (below), or when a state stops
+being finite; :attr:`Result.reason` says which.
+
+The battery cut-off, for models with the output ``V_batt`` (the DC-motor models), per vehicle and
+with its own parameters: after every control period the true terminal voltage ``V_batt`` at
+``t_j = j / rate`` (check ``j``, the end of control step ``j - 1``) is compared with ``V_cutoff``. A
+check below it starts a timer (at ``t_s``, the first check of the run of checks below) unless it is
+running; a check at or above it stops and resets it. The vehicle cuts off at the first check ``j``
+below with ``(j - s) / rate >= t_cutoff`` (so ``t_cutoff = 0`` cuts off at the first check below), or
+at the first check at which its state of charge ``soc`` is ``<= 0``, whatever the timer says. From
+the next control step on its motors are off (commands 0); a single vehicle's flight ends at its
+cut-off, several vehicles' flight when all have cut off. As ArduPilot's battery failsafe
+(``BATT_LOW_VOLT`` held for ``BATT_LOW_TIMER`` seconds), a short sag under a load step does not end
+a flight, a battery that stays low does.
 """
 
 from __future__ import annotations
@@ -29,7 +40,7 @@ from derive.model import Model
 from derive.sim.plant import Plant
 from derive.sim.result import Result, euler_from_quaternion
 
-__all__ = ["FlightStart", "cutoff_reason", "euler_from_quaternion", "simulate", "start_flight"]
+__all__ = ["Battery", "FlightStart", "cutoff_reason", "euler_from_quaternion", "simulate", "start_flight"]
 
 #: A run whose first second of wall time predicts more than this many seconds shows a progress bar.
 PROGRESS_AFTER = 2.0
@@ -63,6 +74,24 @@ def _whole_steps(period: float, dt: float, what: str) -> int:
 
 
 @dataclass(frozen=True, eq=False)
+class Battery:
+    """What the battery cut-off of both loops reads (the module's docstring states the rule).
+
+    Attributes
+    ----------
+    v_batt : index of the output ``V_batt``.
+    v_cutoff : (n,) each vehicle's ``V_cutoff`` (V).
+    t_cutoff : (n,) each vehicle's ``t_cutoff`` (s).
+    soc : index of the state ``soc``, or None for a model without it.
+    """
+
+    v_batt: int
+    v_cutoff: np.ndarray
+    t_cutoff: np.ndarray
+    soc: int | None
+
+
+@dataclass(frozen=True, eq=False)
 class FlightStart:
     """What both loops (this one and :mod:`derive.sim.fast`) start from: the initial state after the
     events, the inputs held before the first command, the outputs there, and the step counts."""
@@ -73,7 +102,7 @@ class FlightStart:
     substeps: int
     record_every: int
     samples: int
-    cutoff: tuple[int, np.ndarray] | None
+    cutoff: Battery | None
 
 
 def start_flight(plant: Plant, x0, controller, duration: float, record_rate: float | None, wind, sensors,
@@ -157,6 +186,7 @@ def simulate(
     t_rec, x_rec, u_rec, y_rec = [], [], [], []
     ended = np.full(n, np.nan)
     stopped = np.zeros(n, dtype=bool)
+    below = np.full(n, -1, dtype=np.intc)  # the check since which V_batt < V_cutoff (-1: not below)
     low, high = plant.command_low, plant.command_high
     held = np.empty((n, len(commands)))
     advance = plant.bind(x, wind_steps if wind is not None else u, y_true, substeps)
@@ -187,12 +217,15 @@ def simulate(
             ended[np.isnan(ended)] = t_now
             break
         if cutoff is not None:
-            empty = (y_true[:, cutoff[0]] < cutoff[1]) & ~stopped
-            if empty.any():
-                ended[empty] = t_now
-                stopped |= empty
-                first = int(np.flatnonzero(empty)[0])
-                reason = cutoff_reason(y_true[first, cutoff[0]], cutoff[1][first], t_now)
+            cut, empty = _check_battery(cutoff, k + 1, controller.rate, x, y_true, stopped, below)
+            if cut.any():
+                ended[cut] = t_now
+                stopped |= cut
+                first = int(np.flatnonzero(cut)[0])
+                reason = cutoff_reason(
+                    k + 1, int(below[first]), controller.rate, float(y_true[first, cutoff.v_batt]),
+                    float(cutoff.v_cutoff[first]), bool(empty[first]),
+                )  # fmt: skip
                 if stopped.all():
                     break
         if bar is not None:
@@ -215,13 +248,45 @@ def simulate(
     )  # fmt: skip
 
 
-def cutoff_reason(voltage: float, cutoff: float, t: float) -> str:
-    """The end of a flight at a battery cut-off, in words (both loops say it alike)."""
-    return f"battery cut-off: V_batt {voltage:.6f} V fell below V_cutoff {cutoff:.4f} V at t = {t:g} s"
+def _check_battery(battery: Battery, check: int, rate: float, x: np.ndarray, y_true: np.ndarray,
+                   stopped: np.ndarray, below: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The cut-off check ``check`` (at ``t = check / rate``) of the vehicles still flying: their timers
+    ``below`` updated in place, and (n,) masks of the vehicles that cut off now and of those among
+    them whose ``soc`` reached 0. The C loop (``templates/c/sim_control.c.j2``) does the same."""
+    flying = ~stopped
+    low = y_true[:, battery.v_batt] < battery.v_cutoff
+    below[flying & ~low] = -1
+    below[flying & low & (below < 0)] = check
+    due = flying & low & ((check - below) / rate >= battery.t_cutoff)
+    empty = flying & (x[:, battery.soc] <= 0.0) if battery.soc is not None else np.zeros_like(stopped)
+    return due | empty, empty
 
 
-def _cutoff(plant: Plant) -> tuple[int, np.ndarray] | None:
-    """(output index of V_batt, cut-off voltage per vehicle) for models with a battery."""
-    if "V_batt" not in plant.model.output_names:
+def cutoff_reason(check: int, since: int, rate: float, voltage: float, cutoff: float, empty: bool) -> str:
+    """The end of a flight at a battery cut-off, in words (both loops say it with this function).
+
+    Parameters
+    ----------
+    check : the check at which the vehicle cut off (at ``t = check / rate``).
+    since : the check since which its ``V_batt`` had been below ``V_cutoff`` (-1: it was not).
+    rate : the controller's rate (Hz).
+    voltage : its ``V_batt`` at the cut-off (V).
+    cutoff : its ``V_cutoff`` (V).
+    empty : its state of charge reached 0 (the timer aside).
+    """
+    t = check / rate
+    if empty:
+        return f"battery empty: soc reached 0 at t = {t:g} s (V_batt {voltage:.4f} V)"
+    return (
+        f"battery cut-off: V_batt below V_cutoff {cutoff:.4f} V since t = {since / rate:g} s, "
+        f"for {(check - since) / rate:g} s ({voltage:.4f} V at t = {t:g} s)"
+    )
+
+
+def _cutoff(plant: Plant) -> Battery | None:
+    """What the cut-off check reads, for models with a battery (the output ``V_batt``)."""
+    model = plant.model
+    if "V_batt" not in model.output_names:
         return None
-    return plant.model.output_names.index("V_batt"), plant.param("V_cutoff")
+    soc = model.index("soc") if "soc" in model.state_names else None
+    return Battery(model.output_names.index("V_batt"), plant.param("V_cutoff"), plant.param("t_cutoff"), soc)
