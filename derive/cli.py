@@ -41,7 +41,7 @@ from derive.options import OPTIONS
 from derive.physics import MODEL_NAMES, build_model
 from derive.render import Output
 from derive.sim.errors import ScenarioError, SimulationError
-from derive.wording import did_you_mean
+from derive.wording import did_you_mean, shown
 
 __all__ = [
     "EXIT_CODES",
@@ -235,10 +235,27 @@ def _model_options(text: str) -> tuple[str, ...]:
     chosen = tuple(o.strip() for o in text.split(",") if o.strip())
     unknown = [o for o in chosen if o not in OPTIONS]
     if not chosen or unknown:
+        guess = did_you_mean(unknown[0], OPTIONS) if unknown else ""
+        what = f"unknown option {shown(unknown[0])}{guess}; " if unknown else ""
         raise argparse.ArgumentTypeError(
-            f"{text!r}: give options from {', '.join(OPTIONS)}, comma-separated (e.g. lag,wind,imu)"
+            f"{shown(text)}: {what}give options from {', '.join(OPTIONS)}, comma-separated (e.g. lag,wind,imu)"
         )
     return chosen
+
+
+def _one_of(names: Sequence[str], what: str) -> Callable[[str], str]:
+    """An argparse type: one of ``names``, else an error with the closest one (argparse's ``choices``
+    lists them all but guesses none)."""
+
+    def parse(text: str) -> str:
+        if text not in names:
+            raise argparse.ArgumentTypeError(
+                f"unknown {what} {shown(text)}{did_you_mean(text, names)}; choose from {', '.join(names)}"
+            )
+        return text
+
+    parse.__name__ = what
+    return parse
 
 
 def _flight_folder(text: str) -> Path:
@@ -528,7 +545,7 @@ def _airframe_option(cmd: argparse.ArgumentParser, help_text: str, default: str 
 def _model_selection_options(cmd: argparse.ArgumentParser, what_options_make: str) -> None:
     """``--model`` (repeatable) and ``--options``, read by :func:`_built_models`."""
     cmd.add_argument(
-        "--model", action="append", choices=ALL_MODELS, metavar="NAME",
+        "--model", action="append", type=_one_of(ALL_MODELS, "model"), metavar="NAME",
         help=f"only this model (repeatable; default: all of {', '.join(ALL_MODELS)})",
     )  # fmt: skip
     cmd.add_argument(
@@ -599,14 +616,14 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
     _airframe_option(chk, "the airframe the committed files were made with (default: each model's own)", default=None)
     chk.set_defaults(func=_check)
     lin = sub.add_parser("linearize", help="trim a model and print A, B (and the ZOH pair) and eigenvalues")
-    lin.add_argument("model", choices=MODEL_NAMES, metavar="MODEL", help=f"one of {', '.join(MODEL_NAMES)}")
+    lin.add_argument("model", type=_one_of(MODEL_NAMES, "model"), metavar="MODEL", help=f"one of {', '.join(MODEL_NAMES)}")
     _operating_point_options(lin)
     lin.add_argument("--dt", type=_positive, default=None, help="also print the zero-order-hold pair for dt (s)")
     lin.add_argument("--max-rotor-speed", type=_positive, default=None, help="rotor-speed limit in rad/s")
     lin.set_defaults(func=_linearize)
     cmp = sub.add_parser("compare", help="linearize two models at one flight condition; exit 1 if they differ")
-    cmp.add_argument("first", choices=MODEL_NAMES, metavar="FIRST", help=f"a model: {', '.join(MODEL_NAMES)}")
-    cmp.add_argument("second", choices=MODEL_NAMES, metavar="SECOND", help="another model (or the same)")
+    cmp.add_argument("first", type=_one_of(MODEL_NAMES, "model"), metavar="FIRST", help=f"a model: {', '.join(MODEL_NAMES)}")
+    cmp.add_argument("second", type=_one_of(MODEL_NAMES, "model"), metavar="SECOND", help="another model (or the same)")
     _operating_point_options(cmp)
     cmp.add_argument("--rtol", type=_tolerance, default=1e-8, help="relative tolerance, >= 0 (default: 1e-8)")
     cmp.add_argument("--atol", type=_tolerance, default=1e-10, help="absolute tolerance, >= 0 (default: 1e-10)")

@@ -45,7 +45,7 @@ BAD_INVOCATIONS = [
     ("airframe wrong case", [*LIN, "--airframe", "OS4"], r'error: OS4: no such parameter file, and not a built-in airframe \(did you mean "os4"\? names are case-sensitive\) \(the built-in ones are os4, bresciani, ferry_tutorial\)'),
     ("airframe missing file", [*LIN, "--airframe", "{tmp}/absent.toml"], r"error: \S+/absent\.toml: no such parameter file, and not a built-in airframe"),
     ("airframe is a folder", [*LIN, "--airframe", "{tmp}"], r"error: \S+: is a folder, not a parameter file; give the path of a \.toml file"),
-    ("unknown model", ["linearize", "table7_plus"], r"argument MODEL: invalid choice: 'table7_plus' \(choose from 'table6_plus'"),
+    ("unknown model", ["linearize", "table7_plus"], r'argument MODEL: unknown model "table7_plus" \(did you mean "table6_plus"\?\); choose from table6_plus, table6_x'),
     ("no common layout", ["compare", "quat_x", "table6_x"], r"error: quat_x and table6_x have no common layout"),
     ("no command", [], r"error: the following arguments are required: \{generate,check,linearize,compare,simulate,fmu\}"),
     ("root missing", ["generate", "--root", "/nonexistent/dir"], r"error: --root /nonexistent/dir: no such folder"),
@@ -57,10 +57,10 @@ BAD_INVOCATIONS = [
     ("out and root", ["generate", "--root", ".", "--out", "{tmp}/x"], r"argument --out: not allowed with argument --root"),
     ("custom airframe into generated/", ["generate", "--airframe", "bresciani"], r"error: refusing to write the airframe 'bresciani' into \./generated/ and \./docs/: those hold the committed derivation .* write to another folder with --out DIR"),
     ("model subset into generated/", ["generate", "--model", "table6_plus"], r"error: refusing to write only table6_plus into \./generated/ and \./docs/"),
-    ("unknown model for generate", ["generate", "--model", "nosuch", "--out", "{tmp}/x"], r"argument --model: invalid choice: 'nosuch'"),
+    ("unknown model for generate", ["generate", "--model", "nosuch", "--out", "{tmp}/x"], r'argument --model: unknown model "nosuch"; choose from table6_plus'),
     ("out is the repository", ["generate", "--model", "quat_x", "--airframe", "bresciani", "--out", "."], r"error: --out \S+: refusing to write into the repository's committed derivation"),
     ("out is generated/", ["generate", "--out", "generated"], r"error: --out \S+/generated: refusing to write into the repository's committed derivation"),
-    ("unknown option", ["generate", "--model", "quat_plus", "--options", "imu,nope", "--out", "{tmp}/x"], r"argument --options: 'imu,nope': give options from lag, dc, dc_inductance, wind, rotor_drag, quadratic_drag, ground_effect, imu, mocap, rpm"),
+    ("unknown option", ["generate", "--model", "quat_plus", "--options", "imu,nope", "--out", "{tmp}/x"], r"argument --options: \"imu,nope\": unknown option \"nope\"; give options from lag, dc, dc_inductance, wind, rotor_drag, quadratic_drag, ground_effect, imu, mocap, rpm"),
     ("options without out", ["generate", "--model", "quat_plus", "--options", "imu"], r"error: --options makes new models: write them to a folder of their own with --out DIR"),
     ("options on a real-world model", ["generate", "--model", "quat_x_real", "--options", "imu", "--out", "{tmp}/x"], r"error: --options applies to base models given with --model .*, not quat_x_real"),
     ("options need the airframe's section", ["generate", "--model", "quat_plus", "--options", "lag", "--airframe", "bresciani", "--out", "{tmp}/x"], r'error: airframe "Bresciani2008" has no value for tau_m: the model needs the \[motor\] section \(tau_m, Omega_min, Omega_max\)'),
@@ -70,7 +70,7 @@ BAD_INVOCATIONS = [
     ("fmu out is a file", ["fmu", "--model", "rigid_x", "--out", "{file}"], r"error: --out (\S+/a_file): \1 exists and is not a folder"),
     ("fmu out under a file", ["fmu", "--model", "rigid_x", "--out", "{file}/fmus"], r"error: --out \S+/a_file/fmus: \S+/a_file exists and is not a folder"),
     ("fmu out empty", ["fmu", "--model", "rigid_x", "--out", ""], r"error: --out is empty: give a folder"),
-    ("fmu unknown model", ["fmu", "--model", "table7_plus"], r"argument --model: invalid choice: 'table7_plus'"),
+    ("fmu unknown model", ["fmu", "--model", "table7_plus"], r'argument --model: unknown model "table7_plus" \(did you mean "table6_plus"\?\)'),
 ]  # fmt: skip
 
 
