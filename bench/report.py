@@ -385,8 +385,21 @@ def _simulation_context(results: dict) -> dict:
                 "hz1000": f"{rotorpy['hz1000']['median']:.2f}",
             },
             "rotorpy_error": rotorpy.get("error"),
+            "streaming": _streaming(sim.get("streaming")),
         }
     }
+
+
+def _streaming(stream: dict | None) -> dict | None:
+    if not stream:
+        return None
+    whole, streamed = stream["whole"], stream["streamed"]
+    return {
+        "rows": f"{stream['rows']:,}",
+        "whole": f"{whole['median']:.2f}", "whole_mb": f"{whole['peak_mb']:.0f}",
+        "streamed": f"{streamed['median']:.2f}", "streamed_mb": f"{streamed['peak_mb']:.0f}",
+        "ratio": f"{streamed['median'] / whole['median']:.3f}",
+    }  # fmt: skip
 
 
 def _step_context(results: dict) -> dict:

@@ -6,6 +6,10 @@
   100 Hz), from the Python API (:func:`derive.sim.run.simulate`), the library already built;
 * 1000 such vehicles in one batch (1e7 vehicle steps);
 * the compiled batch ``f`` alone (ns per state, 1e5 states per call);
+* a long flight's CSV (``rigid_x`` open loop, 2000 s at 1 kHz, 100 Hz records: 200,002 rows) made
+  two ways: the flight kept whole in memory and then written (``write_csv``, as before the CSV was
+  streamed), and streamed as the flight goes (what ``simulate`` does); seconds and peak traced
+  memory (tracemalloc, which numpy reports its arrays to) of each;
 * RotorPy (``spencerfolk/rotorpy``, its ``Multirotor`` with the Crazyflie parameters and its
   ``SE3Control``, hovering, the loop of ``rotorpy/simulate.py`` without the world and sensors),
   run in .venv-bench where it is installed: 10 s at 100 Hz and at 1 kHz.
@@ -89,6 +93,58 @@ def batch_f(name: str = MODEL, states: int = 100_000, repeats: int = 15) -> dict
     return {"model": name, "states": states, "ns_per_state": 1e9 * statistics.median(times) / states}
 
 
+STREAM_SCENARIO = """
+model = "rigid_x"
+duration = 2000.0
+[initial]
+Z = -1.0
+[controller]
+type = "open_loop"
+commands = [200, 200, 200, 200]
+"""
+
+
+def streaming(repeats: int) -> dict:
+    """Seconds and peak memory of a long flight's CSV, kept whole then written, and streamed."""
+    import tempfile
+    import tracemalloc
+
+    from derive.files import atomic_file
+    from derive.sim.record import Recorder
+    from derive.sim.result import write_csv
+    from derive.sim.scenario import load_scenario
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "stream.toml"
+        path.write_text(STREAM_SCENARIO, encoding="utf-8")
+        sc = load_scenario(path)
+        sc.run()  # the library built and loaded
+
+        def whole() -> None:
+            write_csv(sc.run(progress=False), Path(folder) / "whole.csv")
+
+        def streamed() -> None:
+            with atomic_file(Path(folder) / "streamed.csv") as fh:
+                sc.run(progress=False, recorder=Recorder("figures", fh))
+
+        out = {"rows": sc.records + 1}
+        for name, run in (("whole", whole), ("streamed", streamed)):
+            times = []
+            for _ in range(repeats):
+                started = time.perf_counter()
+                run()
+                times.append(time.perf_counter() - started)
+            tracemalloc.start()
+            run()
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            out[name] = {"seconds": times, "median": statistics.median(times), "peak_mb": peak / 1e6}
+        same = (Path(folder) / "whole.csv").read_bytes() == (Path(folder) / "streamed.csv").read_bytes()
+        if not same:
+            raise RuntimeError("bench: the streamed CSV differs from the one written from memory")
+    return out
+
+
 def rotorpy(repeats: int) -> dict:
     """RotorPy's hover at 100 Hz and 1 kHz, in .venv-bench (None when it is not installed there)."""
     if not BENCH_PYTHON.exists():
@@ -133,14 +189,19 @@ def benchmark(repeats: int = 5) -> dict:
     print(f"bench: simulation, one vehicle: {single['median']:.3f} s for 10 s at 1 kHz", flush=True)
     batch = closed_loop(BATCH, 1)
     print(f"bench: simulation, {BATCH} vehicles: {batch['median']:.2f} s", flush=True)
+    stream = streaming(max(3, repeats))
+    print(f"bench: a long flight's CSV: kept whole {stream['whole']['median']:.2f} s, "
+          f"streamed {stream['streamed']['median']:.2f} s", flush=True)  # fmt: skip
     return {
         "single": single, "batch": batch, "f": batch_f(), "f_quat": batch_f("quat_x_real"),
-        "rotorpy": rotorpy(max(1, repeats // 2)),
+        "streaming": stream, "rotorpy": rotorpy(max(1, repeats // 2)),
     }  # fmt: skip
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["rotorpy"]:
+    if sys.argv[1:2] == ["streaming"]:
+        print(json.dumps(streaming(int(sys.argv[2]) if len(sys.argv) > 2 else 3), indent=1))
+    elif sys.argv[1:2] == ["rotorpy"]:
         print(json.dumps(_rotorpy_hover(int(sys.argv[2]) if len(sys.argv) > 2 else 1)))
     else:
         print(json.dumps(benchmark(), indent=1))
