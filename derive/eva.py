@@ -12,7 +12,10 @@ in bounds and every value read initialized; no alarm means none of these can hap
 in the envelope.
 
 ``python -m derive.eva [MODEL ...]`` (``make eva``) analyses every model, or the ones named, in
-double and float and prints each run's alarms; it exits with 1 if any has one.
+double and float and prints each run's alarms; it exits with 1 if any has one. It reads the C from
+``--generated DIR``, by default the checkout's committed ``generated/c``; an installed package has
+none, so there each model's C is rendered first, byte for byte what ``make derive`` writes for it
+(:func:`derive.codegen.c_outputs` with the model's default airframe), into the work folder.
 """
 
 from __future__ import annotations
@@ -395,20 +398,39 @@ def report(result: Analysis) -> str:
     return "\n".join(lines)
 
 
+def _render_c(model: Model, work: Path) -> Path:
+    """``model``'s generated C as ``make derive`` writes it, in ``work``/generated/c (for an installed
+    package, which has no checkout's generated/c); returns that folder."""
+    from derive.airframes import builtin_airframe
+    from derive.catalog import default_airframe
+
+    frame = builtin_airframe(default_airframe(model.name))
+    print(f"derive.eva: no generated/c of a checkout here: rendering the C of {model.name} ({frame.name}) "
+          f"into {work / 'generated' / 'c'}", file=sys.stderr, flush=True)  # fmt: skip
+    render.write_outputs(codegen.c_outputs(model, frame), work, remove_stale=False)
+    return work / "generated" / "c"
+
+
 def main(argv: list[str] | None = None) -> int:
     from derive.catalog import ALL_MODELS, build
 
     parser = argparse.ArgumentParser(prog="python -m derive.eva", description=__doc__.split("\n\n")[0])
     parser.add_argument("models", nargs="*", default=list(ALL_MODELS), help="models to analyse (default: all)")
-    parser.add_argument("--generated", type=Path, default=render.ROOT / "generated" / "c", help="the generated C")
+    parser.add_argument(
+        "--generated", type=Path, default=None,
+        help="the generated C (default: the checkout's generated/c; in an installed package, rendered into the work folder)",
+    )  # fmt: skip
     parser.add_argument("--keep", type=Path, help="write the drivers (<model>[_f32][_step_<airframe>]_eva.c) here")
     args = parser.parse_args(argv)
+    committed = render.ROOT / "generated" / "c"
     failed = 0
     with tempfile.TemporaryDirectory(prefix="quadcopter-eva-") as temporary:
         work = args.keep or Path(temporary)
         work.mkdir(parents=True, exist_ok=True)
         for name in args.models:
-            for result in analyses(build(name), args.generated, work):
+            model = build(name)
+            generated = args.generated or (committed if committed.is_dir() else _render_c(model, work))
+            for result in analyses(model, generated, work):
                 print(report(result), flush=True)
                 failed += not result.proven
     return 1 if failed else 0
