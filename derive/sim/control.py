@@ -1081,7 +1081,7 @@ def lqr_design(
     """A discrete LQR (``control.dlqr``) for the ZOH pair at ``rate`` (Hz) of the reduced hover linearization.
 
     Q and R default to Bryson's rule (:func:`bryson`, :data:`BRYSON_SCALES`). Needs python-control
-    (imported here: it is a test extra of the package).
+    (a runtime dependency of the package, in pyproject.toml's dependencies; imported here, on first use).
     """
     import control
 
