@@ -1,5 +1,5 @@
 """Frama-C EVA (Debian package frama-c-base) over every generated C file: no run-time error anywhere in
-the operating envelope (derive/eva.py, README section "Proof of no run-time errors").
+the operating envelope (derive/eva.py, docs/embedded.md, section "Proof of no run-time errors").
 
 EVA is abstract interpretation: an analysis without alarms means no input in the envelope makes any
 operation of the analysed code non-finite, index out of bounds or read an uninitialized value. The
@@ -142,7 +142,7 @@ def test_an_analysis_that_does_not_run_is_not_proven(tmp_path):
     assert not result.finished and not result.proven
 
 
-# -- the envelope: declared once, equal to what the loader accepts, and what README says ------------
+# -- the envelope: declared once, equal to what the loader accepts, and what docs/embedded.md says ---
 
 
 @pytest.mark.parametrize("name", ALL_MODELS)
@@ -232,9 +232,11 @@ def test_the_loader_refuses_a_dc_motor_airframe_without_rotor_inertia():
 
 
 def _readme_section() -> str:
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    """docs/embedded.md's section "Proof of no run-time errors" (it was README's)."""
+    text = (ROOT / "docs" / "embedded.md").read_text(encoding="utf-8")
     start = text.index("## Proof of no run-time errors")
-    return text[start : text.index("\n## ", start + 1)]
+    end = text.find("\n## ", start + 1)
+    return text[start : end if end >= 0 else len(text)]
 
 
 def test_readme_states_the_envelope():
@@ -267,7 +269,7 @@ def _plain(value: float) -> str:
     return f"{value:.4g}".replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
 
 
-# -- what README says happens outside the envelope, checked on the compiled C ----------------------
+# -- what docs/embedded.md says happens outside the envelope, checked on the compiled C ----------------------
 
 
 def test_outside_the_envelope_the_outputs_are_what_readme_says(libraries):

@@ -1,7 +1,7 @@
 """MISRA C:2012 of the generated C, checked with cppcheck's MISRA addon (Debian package cppcheck).
 
 Every generated C file (double and float, every model) may show findings only of the rules in
-:data:`DEVIATIONS`, each an advisory rule with the reason it is not met (README lists the same); the
+:data:`DEVIATIONS`, each an advisory rule with the reason it is not met (docs/embedded.md lists the same); the
 float files also in their size configuration (:data:`SIZE`). The
 checks over all files take several minutes of CPU (cppcheck 2.10's symbol database and value flow on
 the long generated functions), so they start in the background when the suite is collected (conftest.py,
@@ -139,6 +139,6 @@ def test_a_seeded_violation_is_found(tmp_path):
 
 
 def test_readme_lists_the_deviations():
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    text = (ROOT / "docs" / "embedded.md").read_text(encoding="utf-8")
     for rule in DEVIATIONS:
-        assert f"| {rule} |" in text, f"README's MISRA deviations table has no row for rule {rule}"
+        assert f"| {rule} |" in text, f"docs/embedded.md's MISRA deviations table has no row for rule {rule}"
