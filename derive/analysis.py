@@ -312,7 +312,7 @@ def linearize(
 
 
 def to_statespace(lin: Linearization, discrete: bool = False) -> control.StateSpace:
-    """A python-control ``StateSpace`` with named signals (imported lazily: control is a test extra).
+    """A python-control ``StateSpace`` with named signals (python-control, a runtime dependency, imported lazily: it is slow to import).
 
     Without model outputs the system outputs the full state (``C = I``, ``D = 0``). ``discrete``
     uses the zero-order-hold pair, which needs a linearization made with ``dt``.

@@ -178,10 +178,11 @@ def compile_objects(cc: str, flags: list[str], sources: list[Path], folder: Path
 
 
 def build_c_library(
-    sources: list[Path], out: Path, precision: str, include: Path = GENERATED_C, functions=None, opt: str = "-O2"
+    sources: list[Path], out: Path, precision: str, include: Path = GENERATED_C, functions=None, opt: str = "-O2",
+    defines: tuple[str, ...] = (),
 ):
     cc = require_tool("gcc", "gcc")
-    flags = [*STRICT, opt, "-fPIC", f"-I{include}"]
+    flags = [*STRICT, opt, "-fPIC", f"-I{include}", *defines]
     objects = compile_objects(cc, flags, sources, out.parent)
     cmd = [cc, "-shared", *map(str, objects), "-o", str(out), "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)

@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import math
 import re
-import subprocess
 
 import numpy as np
 import pytest
 import sympy as sp
-from conftest import PRECISIONS, STRICT, build_c_library, nominal, require_tool
+from conftest import PRECISIONS, STRICT, build_c_library, nominal
 
 from derive import aero, casadi_backend, codegen, options, render
 from derive.airframes import builtin_airframe
@@ -333,30 +332,37 @@ def generated_c(tmp_path_factory):
     return model, root / "generated" / "c"
 
 
-@pytest.mark.parametrize("precision", PRECISIONS)
-def test_generated_c_of_the_aero_options_compiles_warning_free(generated_c, precision, tmp_path):
+@pytest.fixture(scope="module")
+def aero_libraries(generated_c, tmp_path_factory):
+    """That C compiled once per precision (STRICT -O2 -fPIC, each file's stderr empty: conftest's
+    build_c_library), for the warning check and the numbers alike."""
     model, folder = generated_c
-    cc = require_tool("gcc", "gcc")
+    out = tmp_path_factory.mktemp("aero_lib")
+    return {
+        precision: build_c_library(
+            [folder / f"{model.name}{suffix}.c"], out / f"libaero_{precision}.so", precision, include=folder
+        )
+        for precision, (suffix, *_) in PRECISIONS.items()
+    }
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_generated_c_of_the_aero_options_compiles_warning_free(generated_c, aero_libraries, precision):
+    """STRICT at -O2 with no diagnostic: the build of the library the numbers below come from."""
+    model, folder = generated_c
     source = folder / f"{model.name}{PRECISIONS[precision][0]}.c"
-    result = subprocess.run(
-        [cc, *STRICT, "-O2", "-c", str(source), "-o", str(tmp_path / "model.o")],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert result.returncode == 0 and result.stderr == "", result.stderr
+    library = aero_libraries[precision]
+    assert library.sources == [source] and library.flags[: len(STRICT) + 1] == [*STRICT, "-O2"]
     if precision == "float":  # -Wdouble-promotion catches double arithmetic; no double libm call either
         assert not re.search(r"\b(sqrt|sin|cos|fabs|pow)\(", source.read_text())
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
-def test_generated_c_of_the_aero_options_matches_the_reference(generated_c, precision, tmp_path):
+def test_generated_c_of_the_aero_options_matches_the_reference(generated_c, aero_libraries, precision):
     """f and its Jacobians of the compiled C against lambdify of the model, near the ground too."""
-    model, folder = generated_c
-    suffix, dtype, _, tol = PRECISIONS[precision]
-    lib = build_c_library(
-        [folder / f"{model.name}{suffix}.c"], tmp_path / "libaero.so", precision, include=folder
-    )
+    model, _ = generated_c
+    _, dtype, _, tol = PRECISIONS[precision]
+    lib = aero_libraries[precision]
     x, u, p = (v.astype(dtype).astype(float) for v in _near_ground(model, 200, seed=36))
     ref = reference(model)
     for function in ("f", "jacobians"):

@@ -30,25 +30,40 @@ CORTEX_M4F = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=ha
 def test_every_file_compiles_warning_free(request, tmp_path, compiler, package, precision):
     """STRICT at -O2, no diagnostic at all. With gcc that is the build of the shared libraries every
     numeric test calls (conftest.build_c_library: STRICT -O2 -fPIC, each file compiled and checked
-    for an empty stderr), so it is not compiled a second time here."""
+    for an empty stderr), so it is not compiled a second time here. clang diagnoses in its front end
+    (Sema), whatever the optimization level, so ``-fsyntax-only`` shows every warning STRICT asks for
+    without generating code (clang's code generation runs in tests/test_codegen_sanitize.py)."""
     cc = require_tool(compiler, package)
     if compiler == "gcc":
         library = request.getfixturevalue("libraries")[precision]
         assert library.sources == sources(precision) and library.flags[: len(STRICT) + 1] == [*STRICT, "-O2"]
         return
-    compile_objects(cc, [*STRICT, "-O2"], sources(precision), tmp_path)
+    for src in sources(precision):
+        result = subprocess.run([cc, *STRICT, "-O2", "-fsyntax-only", str(src)], capture_output=True, text=True, check=False)
+        assert result.returncode == 0 and result.stderr == "", f"{src.name}:\n{result.stderr}"
+
+
+def test_clang_front_end_reports_what_strict_forbids(tmp_path):
+    """Guards the syntax-only check above: a conversion and a double promotion are reported."""
+    cc = require_tool("clang", "clang")
+    src = tmp_path / "bad.c"
+    src.write_text("float f(double d) { float x = d; return x * 2.0; }\n")
+    result = subprocess.run([cc, *STRICT, "-O2", "-fsyntax-only", str(src)], capture_output=True, text=True, check=False)
+    assert result.returncode != 0 and "-Wimplicit-float-conversion" in result.stderr and "-Wdouble-promotion" in result.stderr
 
 
 def test_the_size_build_computes_what_the_speed_build_computes(tmp_path, libraries):
     """The float C has two configurations: under ``__OPTIMIZE_SIZE__`` (gcc and clang define it at
     -Os) it clears its Jacobians' structural zeros in a loop, and its rk4 calls f four times;
     otherwise it stores every zero and its rk4 hoists the terms of u and p and shares the angles'
-    sin and cos among the stages. Built at -Os, every float function with such a branch, of every
-    model, at 1000 points: the Jacobians give exactly the outputs of the -O2 library (the numeric
-    tests' build, which tests/test_cross_implementations.py checks against the reference), since
-    the loop writes the zeros the stores write; rk4, a different evaluation order, is checked
-    against the reference (SymPy lambdify) with the float tolerance of the cross-implementation
-    test."""
+    sin and cos among the stages. Built in that configuration (at -O0 with the macro defined: the same
+    source as at -Os, and the same IEEE arithmetic, since ISO C mode contracts nothing; -Os compiles
+    the long functions several times slower, and the Cortex-M4F build below compiles every float file
+    at -Os under STRICT), every float function with such a branch, of every model, at 1000 points:
+    the Jacobians give exactly the outputs of the -O2 library (the numeric tests' build, which
+    tests/test_cross_implementations.py checks against the reference), since the loop writes the
+    zeros the stores write; rk4, a different evaluation order, is checked against the reference
+    (SymPy lambdify) with the float tolerance of the cross-implementation test."""
     cc = require_tool("gcc", "gcc")
     macros = subprocess.run([cc, "-Os", "-dM", "-E", "-"], input="", capture_output=True, text=True, check=True)
     assert "#define __OPTIMIZE_SIZE__ 1" in macros.stdout
@@ -59,7 +74,8 @@ def test_the_size_build_computes_what_the_speed_build_computes(tmp_path, librari
         for f in files
     }  # fmt: skip
     assert all({"jacobians", "f_and_jacobians", "rk4"} <= names for names in branched.values()), branched
-    small, fast = build_c_library(files, tmp_path / "libsmall.so", "float", opt="-Os"), libraries["float"]
+    small = build_c_library(files, tmp_path / "libsmall.so", "float", opt="-O0", defines=("-D__OPTIMIZE_SIZE__=1",))
+    fast = libraries["float"]
     tol = PRECISIONS["float"][3]
     compared = 0
     for name in ALL_MODELS:

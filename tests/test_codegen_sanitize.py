@@ -108,16 +108,23 @@ def _cases(precision: str) -> bytes:
     return bytes(blob)
 
 
-#: (precision, compiler, its Debian package, level): both compilers, both precisions at -O0, and the
-#: float C once more at -Os, where it takes its other configuration (``__OPTIMIZE_SIZE__``: the
-#: Jacobians' zeros cleared in loops, rk4 calling f four times; the double C has no such branch).
+#: The float C's other configuration, the one gcc and clang select at -Os (``__OPTIMIZE_SIZE__``: the
+#: Jacobians' zeros cleared in loops, rk4 calling f four times; the double C has no such branch),
+#: compiled at -O0 with the macro defined: the instrumentation checks the source the same at every
+#: level, and -Os compiles the step's Jacobians several times slower.
+SIZE_CONFIGURATION = ("-O0", "-D__OPTIMIZE_SIZE__=1")
+#: (precision, compiler, its Debian package, flags): both compilers, both precisions at -O0, and the
+#: float C once more in its size configuration.
 BUILDS = [
-    ("double", "gcc", "gcc", "-O0"), ("double", "clang", "clang", "-O0"),
-    ("float", "gcc", "gcc", "-O0"), ("float", "clang", "clang", "-O0"), ("float", "gcc", "gcc", "-Os"),
+    ("double", "gcc", "gcc", ("-O0",)), ("double", "clang", "clang", ("-O0",)),
+    ("float", "gcc", "gcc", ("-O0",)), ("float", "clang", "clang", ("-O0",)), ("float", "gcc", "gcc", SIZE_CONFIGURATION),
 ]  # fmt: skip
 
 
-@pytest.mark.parametrize("precision, compiler, package, level", BUILDS, ids=[f"{b[0]}-{b[1]}{b[3]}" for b in BUILDS])
+@pytest.mark.parametrize(
+    "precision, compiler, package, level", BUILDS,
+    ids=[f"{b[0]}-{b[1]}{'-size' if b[3] == SIZE_CONFIGURATION else b[3][0]}" for b in BUILDS],
+)  # fmt: skip
 def test_sanitizers_stay_silent_on_extreme_inputs(tmp_path, compiler, package, precision, level):
     cc = require_tool(compiler, package)
     driver = tmp_path / "driver.c"
@@ -125,11 +132,12 @@ def test_sanitizers_stay_silent_on_extreme_inputs(tmp_path, compiler, package, p
     suffix = "" if precision == "double" else "_f32"
     srcs = [driver] + [GENERATED / f"{name}{suffix}.c" for name in ALL_MODELS]
     exe = tmp_path / "driver"
-    flags = [*SANITIZE, level]
+    flags = [*SANITIZE, *level]
     objects = compile_objects(cc, ["-std=c99", *flags, f"-I{GENERATED}"], srcs, tmp_path)
-    if level == "-Os":  # the size configuration is the one compiled
-        probe = subprocess.run([cc, *flags, "-dM", "-E", "-"], input="", capture_output=True, text=True, check=True)
+    if level == SIZE_CONFIGURATION:  # the float files do take the branch of -Os then
+        probe = subprocess.run([cc, "-Os", "-dM", "-E", "-"], input="", capture_output=True, text=True, check=True)
         assert "#define __OPTIMIZE_SIZE__ 1" in probe.stdout
+        assert all("#if defined(__OPTIMIZE_SIZE__)" in src.read_text() for src in srcs[1:])
     link = subprocess.run([cc, *flags, *map(str, objects), "-o", str(exe), "-lm"], capture_output=True, text=True, check=False)
     assert link.returncode == 0, link.stderr
     run = subprocess.run(

@@ -45,47 +45,31 @@ def _comment_everywhere(package: Path) -> int:
 #: The script of the commented copy's run: it prints which derive it imported, then generates.
 _COPY_SCRIPT = (
     "import derive, sys; print(derive.__file__); "
-    "from derive.__main__ import main; sys.exit(main(['generate', '--out', sys.argv[1]]))"
+    "from derive.__main__ import main; sys.exit(main(['generate', '--root', sys.argv[1]]))"
 )
 
 
 @pytest.fixture(scope="module")
-def derivations(tmp_path_factory):
-    """Two fresh derivations at once (each renders the models in a process per core, so on two cores
-    the pair takes about a minute):
+def derivation(tmp_path_factory) -> Path:
+    """One fresh derivation of every model (``derive generate --root``, as ``make derive`` runs it),
+    with PYTHONHASHSEED=4242, by a copy of derive/ with comment lines added to every module.
 
-    * ``seed1``: ``derive generate --root`` with PYTHONHASHSEED=1;
-    * ``seed4242``: ``derive generate --out`` (the relocated layout: c/, python/, docs/) with 4242, run
-      by a copy of derive/ with comment lines added to every module.
-
-    The second differs from the first in three ways at once (hash seed, --out, comments), and each test
-    below that compares them, or the second with the committed files, fails if any one of the three
-    changes a byte. A failure names the file; ``derive generate`` by hand then tells which it was.
+    The committed files were written by ``make derive`` under another hash seed, and CI's
+    ``make check-generated`` compares them with a derivation under a random one; so the test that
+    this one reproduces them byte for byte fails if the hash seed, or a comment in derive/, changes a
+    byte. A failure names the file; ``derive generate`` by hand then tells which it was.
     """
-    a, b = (tmp_path_factory.mktemp(n) for n in ("seed1", "seed4242"))
+    root = tmp_path_factory.mktemp("seed4242")
     copy = tmp_path_factory.mktemp("checkout")
     shutil.copytree(ROOT / "derive", copy / "derive", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "templates", copy / "templates")
     assert _comment_everywhere(copy / "derive") >= 15
-    jobs = {
-        "seed1": ([sys.executable, "-m", "derive", "generate", "--root", str(a)], ROOT, {"PYTHONHASHSEED": "1"}),
-        "seed4242": ([sys.executable, "-c", _COPY_SCRIPT, str(b / "out")], copy, {"PYTHONHASHSEED": "4242", "PYTHONPATH": str(copy)}),
-    }  # fmt: skip
-    runs = {
-        name: subprocess.Popen(cmd, cwd=cwd, env={**os.environ, **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for name, (cmd, cwd, env) in jobs.items()
-    }  # fmt: skip
-    stdout = {}
-    for name, run in runs.items():
-        stdout[name], stderr = run.communicate()
-        assert run.returncode == 0, f"{name}: {stderr}"
-    assert stdout["seed4242"].splitlines()[0] == str(copy / "derive" / "__init__.py")  # the edited copy ran
-    return {"seed1": a, "seed4242": b / "out"}
-
-
-def _relocated(tree: dict[str, bytes]) -> dict[str, bytes]:
-    """A --root tree (generated/c/..., docs/...) in generate --out's layout (c/..., docs/...)."""
-    return {path.removeprefix("generated/"): data for path, data in tree.items()}
+    env = {**os.environ, "PYTHONHASHSEED": "4242", "PYTHONPATH": str(copy)}
+    run = subprocess.run([sys.executable, "-c", _COPY_SCRIPT, str(root)], cwd=copy, env=env,
+                         capture_output=True, text=True, check=False)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines()[0] == str(copy / "derive" / "__init__.py")  # the edited copy ran
+    return root
 
 
 def _copy(derivation: Path, root: Path) -> Path:
@@ -104,51 +88,31 @@ def _reported(stderr: str) -> set[str]:
     )
 
 
-def test_derive_is_byte_identical_across_hash_seeds(derivations):
-    """Seed 1 (generate --root) against seed 4242 (generate --out by the commented copy, compared in
-    its layout)."""
-    first, second = _relocated(snapshot(derivations["seed1"])), snapshot(derivations["seed4242"])
-    assert first and first.keys() == second.keys()
-    for path in first:
-        assert first[path] == second[path], f"{path} differs between hash seeds 1 and 4242 (or --root and --out, or the comments)"
-
-
-def test_generate_out_by_a_commented_copy_of_derive_reproduces_the_committed_files(derivations):
-    """Every model, the default airframe, into --out: byte for byte what generated/ and docs/ hold,
-    although every module of the derive/ that ran had comment lines added (preamble hashes cover a
-    file's template, context and printer versions, not derive's source)."""
-    fresh = snapshot(derivations["seed4242"])
-    committed = {**snapshot(ROOT / "generated"), "docs/equations.md": (ROOT / "docs" / "equations.md").read_bytes()}
-    assert fresh.keys() == committed.keys(), sorted(fresh.keys() ^ committed.keys())
-    assert [p for p in fresh if fresh[p] != committed[p]] == []
-
-
-def test_committed_files_match_a_fresh_derivation(derivations, request):
-    """The golden-file check: regenerate into a temporary folder, compare with the repository.
+def test_committed_files_match_a_fresh_derivation(derivation, request):
+    """The golden-file check, which is also the hash-seed and comment check (see ``derivation``):
+    every model, the default airframe, byte for byte what generated/ and docs/ hold.
 
     The update switch: ``pytest --update-golden`` (or ``make derive``) writes the fresh files.
     """
-    fresh = snapshot(derivations["seed1"])
+    fresh = snapshot(derivation)
+    committed = {**{f"generated/{p}": d for p, d in snapshot(ROOT / "generated").items()},
+                 "docs/equations.md": (ROOT / "docs" / "equations.md").read_bytes()}  # fmt: skip
     if request.config.getoption("--update-golden"):
         render.write_outputs([render.Output(p, d.decode("utf-8")) for p, d in fresh.items()], ROOT)
-    stale = []
-    for path, data in fresh.items():
-        committed = ROOT / path
-        if not committed.is_file() or committed.read_bytes() != data:
-            stale.append(path)
+    stale = sorted(p for p in fresh.keys() | committed.keys() if fresh.get(p) != committed.get(p))
     assert not stale, (
-        f"stale or missing committed files {stale}; run `make derive` or pytest --update-golden\n"
-        + first_difference(stale[0], ROOT, derivations["seed1"])
+        f"stale, missing or extra committed files {stale}; run `make derive` or pytest --update-golden\n"
+        + first_difference(stale[0], ROOT, derivation)
         if stale
         else ""
     )
 
 
 def first_difference(path: str, committed_root: Path, fresh_root: Path) -> str:
-    """A unified diff of one generated file: committed against fresh (a missing file reads as empty)."""
+    """A unified diff of one generated file: committed against fresh (a missing one reads as empty)."""
     committed, fresh = committed_root / path, fresh_root / path
     old = committed.read_text(encoding="utf-8").splitlines(keepends=True) if committed.is_file() else []
-    new = fresh.read_text(encoding="utf-8").splitlines(keepends=True)
+    new = fresh.read_text(encoding="utf-8").splitlines(keepends=True) if fresh.is_file() else []
     diff = difflib.unified_diff(old, new, fromfile=f"{path} (committed)", tofile=f"{path} (fresh)", n=2)
     return "".join(list(diff)[:80])
 
@@ -163,12 +127,12 @@ def test_a_stale_golden_file_is_shown_as_a_unified_diff(tmp_path):
     assert "-y = 2;" in text and "+y = 3;" in text
 
 
-def test_check_generated_names_exactly_a_hand_edit_and_a_stray_file(derivations, tmp_path):
+def test_check_generated_names_exactly_a_hand_edit_and_a_stray_file(derivation, tmp_path):
     """The Makefile target itself (make check-generated, which runs `derive check`), pointed at a copy
     of a fresh derivation with two files edited by hand and a stray file in generated/: it fails,
     shows an edit, and names those three files and no other (so the others pass: one derivation,
     both sides)."""
-    root = _copy(derivations["seed1"], tmp_path / "copy")
+    root = _copy(derivation, tmp_path / "copy")
     target = root / "generated" / "c" / "table6_plus.c"
     target.write_text(target.read_text().replace("xdot[0] =", "xdot[0] = 0*", 1))
     doc = root / "docs" / "equations.md"
@@ -208,9 +172,9 @@ def test_bad_airframe_fails_cleanly_and_writes_nothing(tmp_path):
     assert list(out.rglob("*")) == []
 
 
-def test_every_output_starts_with_the_preamble(derivations):
+def test_every_output_starts_with_the_preamble(derivation):
     """Every file a fresh derivation wrote."""
-    root = derivations["seed1"]
+    root = derivation
     written = snapshot(root)
     assert len(written) > 12 * 5
     for path, data in written.items():
