@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 NODE_STAMP := node_modules/.installed
 ROOT   ?= .
 
-.PHONY: derive test check-generated lint clean figures fmu eva
+.PHONY: derive test test-fast check-generated lint clean figures fmu eva
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,10 +21,22 @@ $(NODE_STAMP): package.json package-lock.json
 derive: $(STAMP)
 	$(PY) -m derive generate
 
+# Reuse between runs, where it is sound: ccache, when installed (apt-get install ccache), replays a
+# compiler's output and diagnostics for the same preprocessed source and flags; the MISRA and EVA
+# results are kept in build/test-cache by a hash of everything they depend on (tests/background.py).
+# QUADCOPTER_TEST_CACHE=off CCACHE_DISABLE=1 make test runs everything afresh, as CI does.
+CCACHE_DIR_BIN := $(wildcard /usr/lib/ccache)
+WITH_CCACHE    := $(if $(CCACHE_DIR_BIN),PATH="$(CCACHE_DIR_BIN):$$PATH")
+
 # One pytest-xdist worker per core; tests/conftest.py keeps each file (and the users of one compiled
 # library) in one worker and starts the MISRA and EVA checks once, beside them.
 test: $(STAMP) $(NODE_STAMP)
-	$(PY) -m pytest -n auto --dist loadgroup
+	$(WITH_CCACHE) $(PY) -m pytest -n auto --dist loadgroup
+
+# The edit-test loop: everything but what tests/conftest.py's SLOW lists (MISRA, EVA, QEMU, FMPy,
+# MicroPython, the wheel, the other builds of every model's C, the full derivation). make test runs all.
+test-fast: $(STAMP)
+	$(WITH_CCACHE) $(PY) -m pytest -n auto --dist loadgroup -m "not slow" -q
 
 check-generated: $(STAMP)
 	$(PY) -m derive check --root $(ROOT)

@@ -35,6 +35,7 @@ it maps the compiled blocks over N / 64 blocks and hands the numpy arrays over a
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import operator
 import os
@@ -341,14 +342,18 @@ def build_library(fns: Sequence[ca.Function], stem: str, build_dir: Path, compil
     code = _generated_c(fns, stem)
     digest = hashlib.sha256("\n".join([code, compiler, *CFLAGS]).encode()).hexdigest()[:16]
     library = build_dir / f"{stem}_{digest}.so"
-    if not library.exists():
-        build_dir.mkdir(parents=True, exist_ok=True)
-        # The source under a name of this process too: two processes (test workers) building the
-        # same library never compile a file the other is writing.
-        source = library.with_name(f"{library.stem}.{os.getpid()}.c")
-        source.write_text(code, encoding="utf-8")
-        _compile(compiler, source, library)
-        os.replace(source, library.with_suffix(".c"))
+    if library.exists():
+        return library
+    build_dir.mkdir(parents=True, exist_ok=True)
+    # One process compiles, others that need the same library at once wait for it (a lock on a file
+    # beside it) instead of compiling it again; the source under a name of this process's own.
+    with open(library.with_suffix(".lock"), "w", encoding="utf-8") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not library.exists():
+            source = library.with_name(f"{library.stem}.{os.getpid()}.c")
+            source.write_text(code, encoding="utf-8")
+            _compile(compiler, source, library)
+            os.replace(source, library.with_suffix(".c"))
     return library
 
 

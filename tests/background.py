@@ -9,10 +9,17 @@ small runner that writes the command's output and, when it ends, its exit status
 folder. The runner does not depend on the process that started it (a worker may end first); it
 watches the controlling process instead, and stops the command if that one is gone.
 :func:`result` waits for the status file and returns (exit status, output).
+
+A check may name what its result depends on (``key``: the checked files' bytes, the tool's version,
+the command): a passing result is then kept in :data:`CACHE` under a hash of that, and a later session
+with the same inputs reads it instead of running the tool again, as a compiler cache would. Nothing
+else is reused, and the tests parse the output afresh. ``QUADCOPTER_TEST_CACHE=off`` (CI sets it; a
+clean clone has no cache anyway) runs every check.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import signal
@@ -27,6 +34,23 @@ from pathlib import Path
 #: the xdist workers and the runners.
 ENV, OWNER = "QUADCOPTER_BACKGROUND_DIR", "QUADCOPTER_BACKGROUND_OWNER"
 _LAUNCHED: list[subprocess.Popen] = []  # the runners this process launched (reaped at the end)
+#: Passing results of earlier sessions, by check and inputs (git-ignored, like every build product).
+CACHE = Path(__file__).resolve().parent.parent / "build" / "test-cache"
+
+
+def caching() -> bool:
+    """False when ``QUADCOPTER_TEST_CACHE=off``: every check runs."""
+    return os.environ.get("QUADCOPTER_TEST_CACHE", "on") != "off"
+
+
+def digest(*parts: str | bytes | Path) -> str:
+    """A hash of strings, bytes and files' contents (with their names), for a check's ``key``."""
+    h = hashlib.sha256()
+    for part in parts:
+        data = part.name.encode() + b"\0" + part.read_bytes() if isinstance(part, Path) else part
+        h.update(data if isinstance(data, bytes) else data.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:24]
 
 #: Runs argv[3:] with its output to argv[1], then writes its exit status to argv[2] (atomically: the
 #: waiting test reads the status file only once it is complete): 127 and the error if the command
@@ -82,13 +106,28 @@ def _claim(name: str) -> bool:
     return True
 
 
-def start(name: str, prepare) -> None:
+def start(name: str, prepare, key=None) -> None:
     """Launch the check ``name`` unless another process of the session did: ``prepare()``, called
     only by the one that launches it, makes the check's inputs and returns (command, cwd). A failure
-    here is written as the check's result, for its test to report."""
+    here is written as the check's result, for its test to report. ``key()``, when given, hashes
+    everything the result depends on (:func:`digest`): a passing result with that key in
+    :data:`CACHE` is the result, without running the check."""
     if not _claim(name):
         return
     base = folder() / name
+    if key is not None and caching():
+        try:
+            stem = f"{name}-{key()}"
+        except Exception as error:  # noqa: BLE001  (no key, no cache: the check runs)
+            warnings.warn(f"background check {name}: no cache key ({error!r}); running it", stacklevel=2)
+        else:
+            Path(f"{base}.cache").write_text(stem, encoding="utf-8")
+            cached = CACHE / f"{stem}.log"
+            if cached.is_file():
+                shutil.copyfile(cached, f"{base}.log")
+                Path(f"{base}.from-cache").touch()
+                Path(f"{base}.status").write_text("0", encoding="utf-8")
+                return
     try:
         command, cwd = prepare()
         runner = [sys.executable, "-c", _RUNNER, f"{base}.log", f"{base}.status", *command]
@@ -125,7 +164,20 @@ def result(name: str, timeout: float = 1800.0) -> tuple[int, str]:
         if pid_file.exists() and not _running(int(pid_file.read_text(encoding="utf-8"))) and not status.exists():
             raise RuntimeError(f"background check {name}: its runner ended without a result (killed?)")
         time.sleep(0.5)
-    return int(status.read_text(encoding="utf-8")), Path(f"{base}.log").read_text(encoding="utf-8", errors="replace")
+    code, output = int(status.read_text(encoding="utf-8")), Path(f"{base}.log").read_text(encoding="utf-8", errors="replace")
+    stem = Path(f"{base}.cache")
+    if code == 0 and stem.exists() and not Path(f"{base}.from-cache").exists():
+        CACHE.mkdir(parents=True, exist_ok=True)
+        target = CACHE / f"{stem.read_text(encoding='utf-8')}.log"
+        partial = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        partial.write_text(output, encoding="utf-8")
+        os.replace(partial, target)
+    return code, output
+
+
+def from_cache(name: str) -> bool:
+    """True when the check ``name``'s result of this session came from :data:`CACHE`."""
+    return (folder() / f"{name}.from-cache").exists()
 
 
 def close_session() -> None:

@@ -36,6 +36,7 @@ def _is_worker(config) -> bool:
 def pytest_configure(config):
     # pytest-xdist registers this marker; without it (-p no:xdist) the marks below stay valid.
     config.addinivalue_line("markers", "xdist_group(name): the tests of one group run in one xdist worker")
+    config.addinivalue_line("markers", "slow: left out of make test-fast (external tools, long builds; see SLOW)")
     if not _is_worker(config):
         import background
 
@@ -51,6 +52,20 @@ _COLLECTORS = ("test_misra.py", "test_eva.py::test_eva_proves")
 _LIBRARY_USERS = ("test_codegen_c.py", "test_cross_implementations.py", "test_eva.py")
 
 
+#: What ``make test-fast`` (``-m "not slow"``) leaves out, for the edit-test loop: the external tools
+#: (MISRA, EVA, QEMU firmware, FMPy, MicroPython, the installed wheel) and the builds of every model's C
+#: in other configurations (sanitizers, clang, the size configuration, Cortex-M4F), files and node ids
+#: by prefix. ``make test`` (CI) runs everything.
+SLOW = (
+    "test_misra.py", "test_eva.py", "test_firmware.py", "test_fmu.py", "test_wheel.py", "test_consumers.py",
+    "test_codegen_sanitize.py", "test_codegen_python.py::test_micropython",
+    "test_codegen_c.py::test_every_file_compiles_warning_free[double-clang", "test_codegen_c.py::test_every_file_compiles_warning_free[float-clang",
+    "test_codegen_c.py::test_the_size_build", "test_codegen_c.py::test_float_build_cross_compiles",
+    "test_generation.py::test_check_generated_names_exactly", "test_generation.py::test_committed_files_match",
+    "test_generation.py::test_every_output_starts",
+)  # fmt: skip
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     """Groups for ``pytest -n auto --dist loadgroup`` (make test; one group per file, the users of
@@ -59,6 +74,8 @@ def pytest_collection_modifyitems(config, items):
     collects = {item.nodeid: item.nodeid.removeprefix("tests/").startswith(_COLLECTORS) for item in items}
     items.sort(key=lambda item: collects[item.nodeid])  # stable: the collectors last, in their order
     for item in items:
+        if item.nodeid.removeprefix("tests/").startswith(SLOW):
+            item.add_marker(pytest.mark.slow)
         name = item.path.name
         group = "background" if collects[item.nodeid] else "libraries" if name in _LIBRARY_USERS else name
         item.add_marker(pytest.mark.xdist_group(group))

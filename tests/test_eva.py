@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import re
 import shutil
+import subprocess
 import sys
 
 import background
@@ -37,7 +38,16 @@ GUARD = "((t3 >= 1.0/1000000.0) ? ((1.0/t3)) : (((t3 <= -1.0/1000000.0) ? ((1.0/
 def start_in_background() -> None:
     """Called by conftest.py when this file's tests are collected."""
     if shutil.which("frama-c"):
-        background.start(NAME, lambda: ([sys.executable, "-m", "derive.eva", "--generated", str(GENERATED_C)], ROOT))
+        background.start(NAME, lambda: ([sys.executable, "-m", "derive.eva", "--generated", str(GENERATED_C)], ROOT), _key)
+
+
+def _key() -> str:
+    """What the runs' output depends on: Frama-C's version, derive/ and templates/ (derive.eva renders
+    its drivers and envelopes from the models and airframes) and generated/c."""
+    version = subprocess.run(["frama-c", "-version"], capture_output=True, text=True, check=True).stdout
+    sources = sorted((ROOT / "derive").rglob("*.py")) + sorted((ROOT / "derive").rglob("*.toml"))
+    sources += sorted((ROOT / "templates").rglob("*.j2")) + sorted(GENERATED_C.iterdir())
+    return background.digest(version, sys.version, *(p for p in sources if p.is_file()))
 
 
 def test_eva_proves_every_generated_c_file_free_of_run_time_errors():

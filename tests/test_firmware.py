@@ -122,10 +122,16 @@ def parse_wind(stdout: str) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def build(tmp_path_factory) -> Path:
-    """One build folder for the module; make keeps the shared objects between models."""
-    _require_toolchain()
+def build_folder(tmp_path_factory) -> Path:
+    """One build folder for the module; make keeps the shared objects and each model's image."""
     return tmp_path_factory.mktemp("firmware")
+
+
+@pytest.fixture(scope="module")
+def build(build_folder) -> Path:
+    """The build folder, for tests that run the image (QEMU too)."""
+    _require_toolchain()
+    return build_folder
 
 
 @pytest.fixture(scope="module")
@@ -206,10 +212,11 @@ def _forbidden(symbols: set[str]) -> list[str]:
 
 
 @pytest.mark.parametrize("model", FLOWN)
-def test_linked_firmware_has_no_heap_and_no_software_double(tmp_path_factory, model):
-    """Needs only the cross compiler (no QEMU): the linked image of ``make firmware``."""
+def test_linked_firmware_has_no_heap_and_no_software_double(build_folder, model):
+    """Needs only the cross compiler (no QEMU): the linked image of ``make firmware`` (the image the
+    flights below run, when they ran first: make builds it once)."""
     _require_toolchain(qemu=False)
-    build = tmp_path_factory.getbasetemp() / "firmware-symbols"
+    build = build_folder
     _make("firmware", f"MODEL={model}", f"FIRMWARE_BUILD={build}")
     elf = build / model / "flight.elf"
     symbols = _symbols(elf)

@@ -12,6 +12,7 @@ should, so it cannot pass by not running.
 from __future__ import annotations
 
 import functools
+import os
 import re
 import shutil
 import subprocess
@@ -72,11 +73,22 @@ def _prepare(check: Check) -> tuple[list[str], Path]:
     return command(sorted(copy.glob(check.pattern)), copy, check.defines), copy
 
 
+def _key(check: Check) -> str:
+    """What a check's output depends on: cppcheck's version and its MISRA addon, the command (with the
+    copy's folder left out), and every file of generated/c (the checked ones and the headers)."""
+    cppcheck = shutil.which("cppcheck") or "cppcheck"
+    version = subprocess.run([cppcheck, "--version"], capture_output=True, text=True, check=True).stdout
+    addons = sorted(Path(os.path.realpath(cppcheck)).parents[1].glob("lib/*/cppcheck/addons/misra*.py"))
+    files = sorted(GENERATED_C.glob(check.pattern)) + sorted(GENERATED_C.glob("*.h"))
+    return background.digest(version, " ".join(command([Path(f.name) for f in files], Path("."), check.defines)),
+                             *addons, *files)  # fmt: skip
+
+
 def start_in_background() -> None:
     """Called by conftest.py when this file's tests are collected (once per session)."""
     if shutil.which("cppcheck"):
         for check in (DEFAULT, SIZE):
-            background.start(check.name, functools.partial(_prepare, check))
+            background.start(check.name, functools.partial(_prepare, check), functools.partial(_key, check))
 
 
 def findings(output: str) -> list[tuple[str, int, str]]:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import fcntl
 import hashlib
 import math
 import os
@@ -209,23 +210,36 @@ def _library(model: Model) -> ctypes.CDLL:
     folder = build_dir() / f"{model.name}_{_fingerprint(model, compiler)}"
     library = folder / f"{model.name}_sim.so"
     if not library.exists():
-        # Said on stderr: the larger models take about a minute, once per model and code version.
-        print(f"derive.sim: building the simulation library of {model.name} (once; it is kept in {folder.parent})",
-              file=sys.stderr, flush=True)  # fmt: skip
-        # Sources and library are made in a folder of this process's own, then moved into place, so
-        # that processes building the same library at once never compile each other's half-written files.
         folder.parent.mkdir(parents=True, exist_ok=True)
-        work = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
-        try:
-            for name, text in _driver_sources(model).items():
-                (work / name).write_text(text, encoding="utf-8")
-            sources = [f"{model.name}.c", f"{model.name}_sim.c", f"{model.name}_sim_control.c"]
-            _compile(compiler, work, sources, work / library.name)
-            folder.mkdir(exist_ok=True)
-            for built in sorted(work.iterdir(), key=lambda f: f.suffix == ".so"):  # the library last
-                os.replace(built, folder / built.name)
-        finally:
-            shutil.rmtree(work, ignore_errors=True)
+        with open(folder.with_suffix(".lock"), "w", encoding="utf-8") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # a process building the same library at once: wait for it
+            if not library.exists():
+                _build(model, compiler, folder, library)
+    return _load(library, model)
+
+
+def _build(model: Model, compiler: str, folder: Path, library: Path) -> None:
+    """Render the driver's sources and compile them into ``library`` (in ``folder``)."""
+    # Said on stderr: a large model's first build is slow, and happens once per model and code version.
+    print(f"derive.sim: building the simulation library of {model.name} (once; it is kept in {folder.parent})",
+          file=sys.stderr, flush=True)  # fmt: skip
+    # Sources and library are made in a folder of this process's own, then moved into place: a
+    # reader never loads a half-written library.
+    work = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
+    try:
+        for name, text in _driver_sources(model).items():
+            (work / name).write_text(text, encoding="utf-8")
+        sources = [f"{model.name}.c", f"{model.name}_sim.c", f"{model.name}_sim_control.c"]
+        _compile(compiler, work, sources, work / library.name)
+        folder.mkdir(exist_ok=True)
+        for built in sorted(work.iterdir(), key=lambda f: f.suffix == ".so"):  # the library last
+            os.replace(built, folder / built.name)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _load(library: Path, model: Model) -> ctypes.CDLL:
+    """The compiled driver library, its functions' argument types declared."""
     lib = ctypes.CDLL(str(library))
     c_int, c_ptr, c_diff, c_uint = ctypes.c_int, ctypes.c_void_p, ctypes.c_ssize_t, ctypes.c_uint
     lib.sim_advance.argtypes = [c_int, c_int, ctypes.c_double, c_ptr, c_ptr, c_diff, c_ptr, c_diff, c_uint, c_ptr]
