@@ -257,7 +257,7 @@ def test_library_cache_reuses_the_build(tmp_path, compiler, monkeypatch):
     monkeypatch.setattr(cb, "_compile", no_compiling)
     second = cb.build_library(fns, "table6_plus", tmp_path, compiler)
     assert second == first and second.stat().st_mtime_ns == stamp
-    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".c", ".so"]
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".c", ".lock", ".so"]  # the lock stays: see build_library
     # A different model is different C, hence a different hash and a new build.
     with pytest.raises(AssertionError, match="rebuilt"):
         cb.build_library(cb.functions(build_model("table6_x"), compiled=False).all(), "table6_x", tmp_path, compiler)
