@@ -247,6 +247,7 @@ def test_compiled_and_sx_functions_give_identical_numbers(name, compiler):
 
 
 def test_library_cache_reuses_the_build(tmp_path, compiler, monkeypatch):
+    assert cb.functions(build_model("table6_plus")) is cb.functions(build_model("table6_plus"))  # once per process
     fns = cb.functions(build_model("table6_plus"), compiled=False).all()
     first = cb.build_library(fns, "table6_plus", tmp_path, compiler)
     stamp = first.stat().st_mtime_ns
@@ -261,7 +262,6 @@ def test_library_cache_reuses_the_build(tmp_path, compiler, monkeypatch):
     # A different model is different C, hence a different hash and a new build.
     with pytest.raises(AssertionError, match="rebuilt"):
         cb.build_library(cb.functions(build_model("table6_x"), compiled=False).all(), "table6_x", tmp_path, compiler)
-    assert cb.functions(build_model("table6_plus")) is cb.functions(build_model("table6_plus"))  # once per process
 
 
 def test_without_a_compiler_the_sx_functions_are_used_and_said_once(monkeypatch):
