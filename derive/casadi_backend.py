@@ -29,7 +29,7 @@ it into a shared library named by a hash of its content in :data:`BUILD_DIR`, an
 compiler the ``SX`` functions are used instead, with one warning per process.
 
 Calling a CasADi function with numpy arrays costs more in argument conversion than the evaluation
-of these small models (about 36 us a call, docs/benchmarks.md). :func:`evaluate_batch` evaluates N states per call:
+of these small models (docs/benchmarks.md gives the figures). :func:`evaluate_batch` evaluates N states per call:
 it maps the compiled blocks over N / 64 blocks and hands the numpy arrays over as raw buffers.
 """
 
@@ -77,8 +77,8 @@ BUILD_DIR = Path(__file__).resolve().parent.parent / "build" / "casadi"
 #: Compiler flags; ``-ffp-contract=off`` keeps the compiled arithmetic identical to the SX virtual
 #: machine's (no fused multiply-adds), so both paths give the same numbers bit for bit.
 CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off")
-#: Columns per compiled block. Mapping a compiled function column by column costs ~150 ns of CasADi
-#: overhead per call, more than f itself; a block pays it once per 64 states.
+#: Columns per compiled block. Mapping a compiled function column by column pays CasADi's overhead per
+#: call, more than f itself costs; a block pays it once per 64 states.
 BATCH_BLOCK = 64
 
 

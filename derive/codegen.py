@@ -47,9 +47,8 @@ class CTarget:
     on a Cortex-M4F at -Os: the step calls f four times instead, and arrays with more than
     :data:`_ZERO_FILL_MIN` structural zeros are cleared in a loop first. At every other level, and
     always without them, every entry is stored once, in index order with the zeros among the
-    non-zeros (measured fastest on hosts: gcc turns the loop into memset or ``rep stos``, and merges
-    neighbouring stores; the float table6_plus jacobians stored its zeros first and was 12% slower
-    than SymPy's plain printer, which stores in index order).
+    non-zeros (faster on hosts, docs/benchmarks.md: gcc turns a loop into memset or ``rep stos``, and
+    merges neighbouring stores, which storing the zeros first would keep apart).
     """
 
     target: str
