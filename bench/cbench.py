@@ -15,6 +15,7 @@ import os
 import re
 import statistics
 import subprocess
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,18 +31,19 @@ from derive.reference import DT, inputs_of, random_points, reference, relative_e
 from derive.render import environment
 
 __all__ = [
-    "CFLAGS",
     "CHECK_ROWS",
-    "CXXFLAGS",
+    "FLAGS",
     "LEVELS",
     "STEP",
     "TABLE_ROWS",
     "TOLERANCE",
     "Case",
+    "Flags",
     "Harness",
     "MismatchError",
     "build",
     "code_profile",
+    "compile_command",
     "level_folder",
     "sample",
     "signatures",
@@ -63,15 +65,42 @@ def level_folder(level: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", level).strip("_")
 
 
-#: Flags of every C translation unit of the harness, after its level's (:data:`LEVELS`).
-CFLAGS = ["-std=c99", "-fPIC"]
 #: Eigen for SymForce's C++: Debian's libeigen3-dev if installed, else the copy CasADi's wheel ships.
 EIGEN_DIR = next(
     d
     for d in (Path("/usr/include/eigen3"), Path(ca.__file__).parent / "include" / "eigen3")
     if (d / "Eigen").is_dir()
 )
-CXXFLAGS = ["-std=c++17", "-fPIC", f"-I{EIGEN_DIR}"]
+
+
+@dataclass(frozen=True)
+class Flags:
+    """How the translation units of one language are compiled, after their level's flags (:data:`LEVELS`)."""
+
+    compiler: str
+    flags: tuple[str, ...]
+    includes: tuple[str, ...] = ()
+
+
+#: The one declaration of how every translation unit of a harness is compiled (ours, every other
+#: implementation, the harness itself), per language, after the level's flags; docs/benchmarks.md
+#: prints it. Each tool is built as its users build it, a Release build: CMake's Release defines
+#: NDEBUG, and so does every SymForce user's build. Without it Eigen's ``eigen_assert`` checks (the
+#: size and alignment checks of every ``Map`` and coefficient access) run inside SymForce's C++. The
+#: C units (our generated C, SymPy's printer, CasADi's code generation, the floors, the harness)
+#: contain no ``assert``: NDEBUG changes nothing there, and is set all the same, one rule for all.
+FLAGS = {
+    "c": Flags("gcc", ("-std=c99", "-fPIC", "-DNDEBUG")),
+    "c++": Flags("g++", ("-std=c++17", "-fPIC", "-DNDEBUG"), (f"-I{EIGEN_DIR}",)),
+}
+
+
+def compile_command(source: Path, obj: Path, lang: str, level: str, extra: Sequence[str] = ()) -> list[str]:
+    """The command that compiles one translation unit of a harness (``lang``: a key of :data:`FLAGS`)."""
+    f = FLAGS[lang]
+    return [f.compiler, *LEVELS[level], *f.flags, *f.includes, *extra, "-c", str(source), "-o", str(obj)]
+
+
 PRECISIONS = ("double", "float")
 #: Largest relative error (:func:`derive.reference.relative_error`) an implementation may show.
 TOLERANCE = {"double": 1e-9, "float": 2e-4}
@@ -136,11 +165,9 @@ def build(
     out: Path,
     functions: tuple[Function, ...] = BENCHED,
     level: str = "-O2",
-    cc: str = "gcc",
-    cxx: str = "g++",
 ) -> Path:
     """Write the harness (signatures of ``functions``) and the implementations' sources into ``out``,
-    compile each at the optimization ``level`` (a key of :data:`LEVELS`), link harness.so."""
+    compile each at the optimization ``level`` (a key of :data:`LEVELS`) with :data:`FLAGS`, link harness.so."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "harness.c").write_text(harness_source(model, functions), encoding="utf-8")
     n, N, inc = model.name, model.name.upper(), f"-I{GENERATED_C}"
@@ -160,13 +187,12 @@ def build(
     objects, commands = [], []
     for source, lang, extra in units:
         obj = out / (source.stem + (".cpp.o" if lang == "c++" else ".o"))
-        flags = [*LEVELS[level], *(CXXFLAGS if lang == "c++" else CFLAGS)]
-        commands.append([cxx if lang == "c++" else cc, *flags, *extra, "-c", str(source), "-o", str(obj)])
+        commands.append(compile_command(source, obj, lang, level, extra))
         objects.append(str(obj))
     with ThreadPoolExecutor(max_workers=os.cpu_count()) as pool:
         list(pool.map(_run, commands))
     library = out / "harness.so"
-    _run([cxx, "-shared", "-o", str(library), *objects, "-lm"])
+    _run([FLAGS["c++"].compiler, "-shared", "-o", str(library), *objects, "-lm"])
     return library
 
 

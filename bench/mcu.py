@@ -31,11 +31,11 @@ from bench.sources import BENCHED, casadi_code, casadi_functions
 from derive.functions import Function, by_name
 from derive.model import Model
 
-__all__ = ["LEVELS", "MCU_FLAGS", "TARGET", "own_sizes", "sizes"]
+__all__ = ["LEVELS", "MCU_FLAGS", "SECTIONS", "TARGET", "own_sizes", "sizes"]
 
 ROOT = Path(__file__).resolve().parent.parent
 MCU_FLAGS = ["-Os", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
-_SECTIONS = ["-ffunction-sections", "-fdata-sections"]
+SECTIONS = ["-ffunction-sections", "-fdata-sections"]
 #: The optimization levels the sizes are measured at (the first is :data:`MCU_FLAGS`' own): -Os, what
 #: flash-bound firmware builds with, and -O2, the firmware example's default (examples/firmware).
 LEVELS = ("-Os", "-O2")
@@ -96,7 +96,7 @@ def _link(entry: str, sources: list[Path], out: Path, includes: list[str], level
         [
             CC,
             *_flags(level),
-            *_SECTIONS,
+            *SECTIONS,
             "-std=c99",
             *includes,
             "-nostartfiles",
@@ -149,7 +149,7 @@ def _ours(model: Model, out: Path, level: str) -> dict:
     source = ROOT / "generated" / "c" / f"{model.name}_f32.c"
     inc = [f"-I{ROOT / 'generated' / 'c'}"]
     obj = out / f"ours_{model.name}_f32.o"
-    _run([CC, *_flags(level), *_SECTIONS, "-std=c99", *inc, "-c", str(source), "-o", str(obj)])
+    _run([CC, *_flags(level), *SECTIONS, "-std=c99", *inc, "-c", str(source), "-o", str(obj)])
     table = {name: size for name, kind, size in _symbols(obj) if kind in "tT"}
     per = {fn.name: _code_of(table, f"{model.name}_f32_", fn.name) for fn in BENCHED}
     target = [by_name(k) for k in TARGET]
@@ -167,7 +167,7 @@ def _casadi(model: Model, out: Path, level: str) -> dict:
         source = out / f"ca32_{model.name}_{fn.name}.c"
         source.write_text(code, encoding="utf-8")
         obj = source.with_suffix(".o")
-        _run([CC, *_flags(level), *_SECTIONS, "-c", str(source), "-o", str(obj)])
+        _run([CC, *_flags(level), *SECTIONS, "-c", str(source), "-o", str(obj)])
         per[fn.name] = sum(
             size for name, t, size in _symbols(obj) if t == "t" or (t == "T" and name == names[fn.name])
         )
@@ -226,7 +226,7 @@ def own_sizes(model: Model, functions: tuple[Function, ...], level: str, out: Pa
     out.mkdir(parents=True, exist_ok=True)
     source = ROOT / "generated" / "c" / f"{model.name}_f32.c"
     obj = out / f"ours_{model.name}_f32{level}.o"
-    flags = [*_flags(level), *_SECTIONS, "-fstack-usage", "-fcallgraph-info=su"]
+    flags = [*_flags(level), *SECTIONS, "-fstack-usage", "-fcallgraph-info=su"]
     _run([CC, *flags, "-std=c99", f"-I{source.parent}", "-c", str(source), "-o", str(obj)])
     code = {name: size for name, kind, size in _symbols(obj) if kind in "tT"}
     frames, calls = _stack(obj.with_suffix(".su")), _calls(obj.with_suffix(".ci"))

@@ -4,7 +4,7 @@ For each model of :data:`MODELS` (from :data:`derive.catalog.REAL_WORLD`, built 
 :func:`derive.catalog.build`, sampled around its default airframe):
 
 * the functions it has, read from the declarations (:func:`derive.functions.for_target` with the
-  model), and their operation counts after CSE from the printer, in double and float;
+  model), and their operation counts after CSE (the comments of the generated C), in double and float;
 * ns per call of the double and float C in the harness of bench/cbench.py, every function of the
   state (:func:`bench.sources.benched`: h and output_jacobians included), each checked against
   :mod:`derive.reference` first; the mixer and the allocation, which do not depend on the state,
@@ -20,10 +20,10 @@ import time
 from pathlib import Path
 
 from bench import cbench, mcu
-from bench.sources import Impl, benched, trig_calls
+from bench.sources import Impl, benched, ours_ops, trig_calls
 from derive.airframes import builtin_airframe
 from derive.catalog import REAL_WORLD, build, default_airframe
-from derive.codegen import C_TARGETS, c_ops
+from derive.codegen import C_TARGETS
 from derive.functions import for_target
 
 __all__ = ["LEVELS", "MODELS", "benchmark"]
@@ -68,7 +68,7 @@ def benchmark(name: str, out: Path, repeats: int, batch_ms: float, seed: int) ->
         "options": list(REAL_WORLD[name][1]),
         "functions": [fn.name for fn in functions],
         "timed": [fn.name for fn in timed],
-        "ops": {t.precision: c_ops(model, t) for t in C_TARGETS},
+        "ops": ours_ops(model),
         "timings": {"/".join(k[1:]): v for k, v in timings.items()},
         "errors": errors,
         "mcu": {level: mcu.own_sizes(model, functions, level, out / "mcu" / name) for level in LEVELS},

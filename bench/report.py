@@ -1,18 +1,24 @@
-"""docs/benchmarks.md from the results of bench/run.py: numbers here, prose in templates/bench/benchmarks.md.j2.
+"""docs/benchmarks.md from the results of bench/run.py: every value formatted here, the tables arranged
+by templates/bench/benchmarks.md.j2.
 
-:func:`markdown` turns the results into plain rows and numbers (every value already formatted) and
-renders them with the project's one Jinja environment (:func:`derive.render.environment`); the
-template holds every sentence. The columns are the benchmarked functions recorded in the results
-(:data:`bench.sources.BENCHED` at the time of the run).
+:func:`markdown` turns the results into plain rows of formatted cells and renders them with the
+project's one Jinja environment (:func:`derive.render.environment`). The template lays out the
+tables around hand-written text, which computes nothing; what bounds each missed target is a
+hand-written section (templates/bench/bounds.md). The diagnosis behind it (floors, instruction
+counts) is bench/diagnose.py's, printed by ``python -m bench.run --diagnose``, not on the page.
+The columns are the benchmarked functions recorded in the results (:data:`bench.sources.BENCHED`
+at the time of the run).
 """
 
 from __future__ import annotations
 
+import textwrap
 import time
+from pathlib import PurePath
 
 from derive.render import environment
 
-__all__ = ["markdown"]
+__all__ = ["NOISE", "TARGETS", "markdown", "targets", "timing"]
 
 TEMPLATE = "bench/benchmarks.md.j2"
 ORDER = ("ours", "sympy", "casadi", "casadi_cse", "symforce", "symforce_cm", "floor", "stores", "empty")
@@ -21,11 +27,34 @@ SHORT = {
     "sympy": "SymPy", "casadi": "CasADi", "casadi_cse": "CasADi cse", "symforce": "SymForce",
     "symforce_cm": "SymForce column-major",
 }  # fmt: skip
+#: Who is compiled how, in the flags table: the implementations of the C tables by key.
+BUILT = {
+    "ours": "ours", "sympy": "SymPy's printer", "casadi": "CasADi (both configurations)",
+    "symforce": "SymForce (both layouts, its symbolic step)", "floor": "the floors",
+}  # fmt: skip
 #: SymForce at its best: the faster of its row-major (transposed) and column-major (Eigen's own) outputs.
 SYMFORCE = ("symforce", "symforce_cm")
 PRECISIONS = ("double", "float")
 #: Relative distance to a target's limit that one run cannot resolve on a shared 2-core machine.
 NOISE = 0.05
+#: Each target's short name in the targets table and its limit (the page defines each in full).
+TARGETS = {
+    "floor": ("`f` / sin/cos floor", "<= 1.05"),
+    "jacobians": ("`jacobians` / SymForce", "<= 0.9"),
+    "jacobians_sparse": ("`jacobians_sparse` / SymForce (reported)", "<= 0.9"),
+    "f_and_jacobians": ("`f_and_jacobians` / (`f` + `jacobians`)", "<= 0.8"),
+    "rk4": ("`rk4` / SymForce's symbolic step", "<= 0.85"),
+    "float_jacobians": ("float `jacobians` / SymPy's printer", "<= 1.0"),
+    "python": ("Python `f` / SymForce's Python", "<= 0.5"),
+    "python_rk4": ("Python `rk4` / (4 x its `f`)", "<= 1.0"),
+    "numpy": ("numpy batch `f`, ns per state", "< 100"),
+    "derive": ("`make derive`, all models", "< 10 s"),
+    "mcu": ("Cortex-M4F float `f` + `jacobians` + `rk4`", "< 2 KiB"),
+}
+#: A table cell longer than this (the op counts of a step) becomes a numbered note under its table.
+LONG_CELL = 40
+#: Width of the notes under the tables.
+WIDTH = 100
 
 
 def _ns(v: float) -> str:
@@ -36,13 +65,17 @@ def _us(seconds: float) -> str:
     return f"{seconds * 1e6:.2f} us"
 
 
-def _timing(c: dict, key: str, precision: str, function: str) -> float | None:
+def timing(c: dict, key: str, precision: str, function: str) -> float | None:
+    """The median ns per call of one implementation, precision and function, None if not timed."""
     entry = c["timings"].get(f"{key}/{precision}/{function}")
     return entry["median"] if entry else None
 
 
-def _best_other(c: dict, precision: str, function: str, keys: tuple[str, ...] = OTHERS) -> tuple[float, str] | None:
-    values = [(_timing(c, k, precision, function), k) for k in keys]
+def best_other(
+    c: dict, precision: str, function: str, keys: tuple[str, ...] = OTHERS
+) -> tuple[float, str] | None:
+    """(median ns, key) of the fastest of ``keys`` at one function, None if none was timed."""
+    values = [(timing(c, k, precision, function), k) for k in keys]
     values = [(v, k) for v, k in values if v is not None]
     return min(values) if values else None
 
@@ -51,7 +84,7 @@ def _cells(c: dict, key: str, precision: str, functions: list[str]) -> list[str]
     """One table row's cells: ns per call of ``key``'s functions, each with its ratio to ours (ours in bold)."""
     cells = []
     for fn in functions:
-        v, ours = _timing(c, key, precision, fn), _timing(c, "ours", precision, fn)
+        v, ours = timing(c, key, precision, fn), timing(c, "ours", precision, fn)
         cells.append("" if v is None else f"**{_ns(v)}**" if key == "ours" else f"{_ns(v)} ({v / ours:.2f})")
     return cells
 
@@ -63,7 +96,7 @@ def _c_table(c: dict, precision: str, functions: list[str]) -> dict:
         label = c["labels"].get(f"{key}/{precision}")
         if label is not None:
             rows.append({"label": label, "cells": _cells(c, key, precision, functions)})
-    best = [(_timing(c, "ours", precision, fn), _best_other(c, precision, fn)) for fn in functions]
+    best = [(timing(c, "ours", precision, fn), best_other(c, precision, fn)) for fn in functions]
     ratio = [f"**{ours / b[0]:.2f}** (vs {SHORT[b[1]]})" if b else "" for ours, b in best]
     return {"rows": rows, "ratio": ratio}
 
@@ -78,135 +111,73 @@ def _spread(results: dict) -> float:
     )
 
 
-def _target(
-    kind: str, where: str, measured: float, limit: float, shown: str, reported: bool = False, **why: object
-) -> dict:
-    """One row of the targets table; ``why`` holds the numbers of the template's note on a miss;
-    ``reported``: measured against the limit for information, not a target (no note on a miss)."""
+def _target(kind: str, where: str, measured: float, limit: float, shown: str, reported: bool = False, **at: str) -> dict:
+    """One row of the targets table. ``reported``: measured against the limit for information, not a
+    target. ``at`` (model ``name``, ``precision``, ``level``) says where in the results it was measured,
+    for bench/diagnose.py."""
     met, ratio = measured <= limit, measured / limit
-    margin = f"{1 - ratio:.0%} below the limit" if met else f"{ratio - 1:.0%} above the limit"
-    return {"kind": kind, "where": where, "shown": shown, "met": met, "margin": margin, "noisy": abs(ratio - 1) < NOISE, "reported": reported, "why": why}  # fmt: skip
-
-
-def _sparse_note(dense: float, sparse: float | None, c: dict) -> dict:
-    """The numbers of the jacobians note on the structural zeros: how many entries are non-zeros and
-    what ours takes without the zeros (none in a run from before ``jacobians_sparse``)."""
-    if sparse is None or "nnz" not in c:
-        return {}
-    return {"sparse": _ns(sparse), "dense": _ns(dense), "nnz": c["nnz"], "entries": c["entries"]}
-
-
-def _stores_note(ours: float, other: float, stores: float | None, limit: float, trig: bool) -> dict:
-    """What ours and the other spend beyond the store floor (the sin/cos calls, if the model has
-    any, and one store per entry), and what ours could spend there to meet ``limit`` x the other
-    (none in an older run)."""
-    if stores is None:
-        return {}
+    noisy = " (within noise)" if abs(ratio - 1) < NOISE else ""
+    margin = (f"{1 - ratio:.0%} below" if met else f"{ratio - 1:.0%} above") + noisy
+    result = "met" if met else "over (reported)" if reported else "**missed**"
+    title, bound = TARGETS[kind]
     return {
-        "stores": _ns(stores), "ours_beyond_stores": _ns(ours - stores), "other_beyond_stores": _ns(other - stores),
-        "needed_beyond_stores": _ns(limit * other - stores) if limit * other > stores else "",
-        "stores_what": ("The sin/cos calls and one store per entry of A and B alone take" if trig
-                        else "One store per entry of A and B alone takes"),
+        "kind": kind, "title": title, "limit": bound, "where": where, "shown": shown, "met": met, "reported": reported,
+        "result": result, "margin": margin, "measured": measured, "bound": limit, **at,
     }  # fmt: skip
 
 
-def _level_note(c: dict, timed: dict, precision: str, sf_key: str, level: str) -> dict:
-    """Above -O2, the jacobians note compares with -O2: ours' and SymForce's ns there, and how many
-    instructions gcc made of ours at each level (none at -O2, or from a run without the profiles)."""
-    ours, here = (r.get("code", {}).get(f"ours/{precision}/jacobians") for r in (c, timed))
-    if level == "-O2" or not ours or not here:
-        return {}
-    return {
-        "o2_ours": _ns(_timing(c, "ours", precision, "jacobians")), "o2_sf": _ns(_timing(c, sf_key, precision, "jacobians")),
-        "o2_instructions": ours["instructions"], "instructions": here["instructions"], "level": level,
-    }  # fmt: skip
-
-
-def _c_targets(name: str, c: dict, timed: dict, precision: str, level: str) -> list[dict]:
-    """The C targets of one model, precision and optimization level (``c``: the model's -O2 results,
-    for the op counts; ``timed``: its timings at ``level``); the floor one at -O2 only (the floor's own
-    code changes with the level as much as ours), and only where there is a floor."""
-    m = lambda fn, key="ours": _timing(timed, key, precision, fn)
-    where, ops, out, decided = f"{name}, {precision}, {level}", c["ops"], [], c["targets"][precision]
-    # The float Jacobians clear their zeros in a loop only when compiled for size (-Os).
-    decided = {**decided, "zero_fill_loop": decided["zero_fill_loop"] and level.startswith("-Os")}
-    floor_f, floor_j, floor_rk4 = (m(fn, "floor") for fn in ("f", "jacobians", "rk4"))
+def _c_targets(name: str, timed: dict, precision: str, level: str) -> list[dict]:
+    """The C targets of one model, precision and optimization level (``timed``: the model's timings at
+    ``level``); the floor one at -O2 only (the floor's own code changes with the level as much as
+    ours), and only where there is a floor."""
+    m = lambda fn, key="ours": timing(timed, key, precision, fn)
+    where, out = f"{name}, {precision}, {level}", []
+    at = {"name": name, "precision": precision, "level": level}
+    floor_f = m("f", "floor")
     if floor_f is not None and level == "-O2":
-        r, (best, key) = m("f") / floor_f, _best_other(timed, precision, "f")
-        f_ops = ops["ours"][precision]["f"]
-        out.append(_target(
-            "floor", where, r, 1.05, f"{_ns(m('f'))} / {_ns(floor_f)} ns = {r:.3f}", calls=c["floor_calls"],
-            rest=_ns(m("f") - floor_f), other_ops=int(f_ops) - c["floor_calls"] if f_ops.isdigit() else "other",
-            best=SHORT[key], best_ratio=f"{best / floor_f:.2f}", best_close=best / floor_f <= 1.05,
-        ))  # fmt: skip
-    sf, sf_key = _best_other(timed, precision, "jacobians", SYMFORCE)
+        r = m("f") / floor_f
+        out.append(_target("floor", where, r, 1.05, f"{_ns(m('f'))} / {_ns(floor_f)} ns = {r:.3f}", **at))
+    sf, _ = best_other(timed, precision, "jacobians", SYMFORCE)
     r = m("jacobians") / sf
-    out.append(_target(
-        "jacobians", where, r, 0.9, f"{_ns(m('jacobians'))} / {_ns(sf)} ns = {r:.2f}",
-        ours_ops=ops["ours"][precision]["jacobians"], sf_ops=ops[sf_key]["jacobians"], sf_layout=SHORT[sf_key],
-        sympy=_ns(m("jacobians", "sympy")), floor=_ns(floor_j) if floor_j else "", zero_fill=decided["zero_fill_loop"],
-        ours_beyond=_ns(m("jacobians") - (floor_j or 0)), sf_beyond=_ns(sf - (floor_j or 0)),
-        **_sparse_note(m("jacobians"), m("jacobians_sparse"), c),
-        **_level_note(c, timed, precision, sf_key, level),
-        **_stores_note(m("jacobians"), sf, m("jacobians", "stores"), 0.9, floor_j is not None),
-    ))  # fmt: skip
+    out.append(_target("jacobians", where, r, 0.9, f"{_ns(m('jacobians'))} / {_ns(sf)} ns = {r:.2f}", **at))
     sparse, sf_sparse = m("jacobians_sparse"), m("jacobians_sparse", "symforce")
     if sparse is not None and sf_sparse is not None:
-        out.append(_target(
-            "jacobians_sparse", where, sparse / sf_sparse, 0.9, f"{_ns(sparse)} / {_ns(sf_sparse)} ns = {sparse / sf_sparse:.2f}",
-            reported=True,
-        ))  # fmt: skip
+        r = sparse / sf_sparse
+        shown = f"{_ns(sparse)} / {_ns(sf_sparse)} ns = {r:.2f}"
+        out.append(_target("jacobians_sparse", where, r, 0.9, shown, reported=True, **at))
     f, jac, fj = m("f"), m("jacobians"), m("f_and_jacobians")
     r = fj / (f + jac)
-    counts = [ops["ours"][precision][fn] for fn in ("f", "jacobians", "f_and_jacobians")]
-    op_ratio = f"{int(counts[2]) / (int(counts[0]) + int(counts[1])):.2f}" if all(n.isdigit() for n in counts) else ""
-    out.append(_target(
-        "f_and_jacobians", where, r, 0.8, f"{_ns(fj)} / ({_ns(f)} + {_ns(jac)}) ns = {r:.2f}", extra=_ns(fj - jac),
-        f=_ns(f), floor=_ns(floor_f) if floor_f else "",
-        shared=f"{(f + jac - (floor_f or 0)) / (f + jac):.2f}", free_f=f"{jac / (f + jac):.2f}",
-        ops=counts, op_ratio=op_ratio,
-    ))  # fmt: skip
+    shown = f"{_ns(fj)} / ({_ns(f)} + {_ns(jac)}) ns = {r:.2f}"
+    out.append(_target("f_and_jacobians", where, r, 0.8, shown, **at))
     sf, rk4 = m("rk4", "symforce"), m("rk4")
-    casadi = _best_other(timed, precision, "rk4", ("casadi", "casadi_cse"))
-    out.append(_target(
-        "rk4", where, rk4 / sf, 0.85, f"{_ns(rk4)} / {_ns(sf)} ns = {rk4 / sf:.2f}", ops=ops["ours"][precision]["rk4"],
-        sf_ops=ops["symforce"]["rk4"], hoist_step=decided["hoist_step"],
-        floor=_ns(floor_rk4) if floor_rk4 else "", share=f"{(floor_rk4 or 0) / sf:.2f}",
-        casadi=_ns(casadi[0]) if casadi and casadi[0] < rk4 else "",
-    ))  # fmt: skip
+    out.append(_target("rk4", where, rk4 / sf, 0.85, f"{_ns(rk4)} / {_ns(sf)} ns = {rk4 / sf:.2f}", **at))
     if precision == "float":
         plain = m("jacobians", "sympy")
         r = m("jacobians") / plain
-        out.append(_target(
-            "float_jacobians", where, r, 1.0, f"{_ns(m('jacobians'))} / {_ns(plain)} ns = {r:.2f}",
-            zero_fill=decided["zero_fill_loop"], ours_ops=ops["ours"][precision]["jacobians"],
-            sympy_ops=ops["sympy"].get("jacobians", ""),
-            **{key: timed.get("code", {}).get(f"{key}/{precision}/jacobians") for key in ("ours", "sympy")},
-            **_stores_note(m("jacobians"), plain, m("jacobians", "stores"), 1.0, floor_j is not None),
-        ))  # fmt: skip
+        shown = f"{_ns(m('jacobians'))} / {_ns(plain)} ns = {r:.2f}"
+        out.append(_target("float_jacobians", where, r, 1.0, shown, **at))
     return out
 
 
-def _targets(results: dict) -> list[dict]:
+def targets(results: dict) -> list[dict]:
+    """Every row of the targets table, in the page's order."""
     rows = [
         t
         for level, timed in results["levels"].items()
-        for name, c in results["c"].items()
+        for name in results["c"]
         for precision in PRECISIONS
-        for t in _c_targets(name, c, timed[name], precision, level)
+        for t in _c_targets(name, timed[name], precision, level)
     ]
     for name, py in results["python"].items():
         sf = py["symforce_process"]["results"]
         ours, theirs = sf["ours/f"]["median"], sf["symforce/f"]["median"]
-        rows.append(
-            _target("python", name, ours / theirs, 0.5, f"{_us(ours)} / {_us(theirs)} = {ours / theirs:.2f}")
-        )
+        shown = f"{_us(ours)} / {_us(theirs)} = {ours / theirs:.2f}"
+        rows.append(_target("python", name, ours / theirs, 0.5, shown, name=name))
         step, f = py["per_call"]["ours/rk4"]["median"], py["per_call"]["ours/f"]["median"]
-        rows.append(_target(
-            "python_rk4", name, step / (4 * f), 1.0, f"{_us(step)} / (4 x {_us(f)}) = {step / (4 * f):.2f}",
-        ))  # fmt: skip
+        shown = f"{_us(step)} / (4 x {_us(f)}) = {step / (4 * f):.2f}"
+        rows.append(_target("python_rk4", name, step / (4 * f), 1.0, shown, name=name))
         v = py["batch"]["results"]["ours_numpy/f"]["median"] / py["batch"]["n"] * 1e9
-        rows.append(_target("numpy", name, v, 100.0, f"{v:.1f} ns/state", n=f"{py['batch']['n']:,}"))
+        rows.append(_target("numpy", f"{name}, N = {py['batch']['n']:,}", v, 100.0, f"{v:.1f}", name=name))
     g = results["generation"]["median"]
     rows.append(_target("derive", f"{results['machine']['cores']} cores", g, 10.0, f"{g:.1f} s"))
     first_level = next(iter(results["mcu_levels"]))  # -Os: the 2 KiB budget is for a size build
@@ -214,14 +185,12 @@ def _targets(results: dict) -> list[dict]:
         for name, m in sizes.items():
             size, per = m["ours"]["f_jac_rk4"], m["ours"]["per_function"]
             shown = f"{size} bytes (" + " + ".join(str(per[k]) for k in results["mcu_target"]) + ")"
-            rows.append(_target(
-                "mcu", f"{name}, {level}", size, 2048.0, shown, functions=results["mcu_target"],
-                reported=name != next(iter(sizes)) or level != first_level,
-            ))  # fmt: skip
+            reported = name != next(iter(sizes)) or level != first_level
+            rows.append(_target("mcu", f"{name}, {level}", size, 2048.0, shown, reported, name=name, level=level))
     return rows
 
 
-def _python(results: dict, name: str, py: dict, functions: list[str]) -> dict:
+def _python(name: str, py: dict, functions: list[str]) -> dict:
     pc, sf = py["per_call"], py["symforce_process"]["results"]
     per_call = []
     for key in ("ours", "lambdify", "casadi"):
@@ -241,11 +210,7 @@ def _python(results: dict, name: str, py: dict, functions: list[str]) -> dict:
             "key": key,
             "cells": [
                 _us(sf[f"{key}/{fn}"]["median"])
-                + (
-                    ""
-                    if key == "ours"
-                    else f" ({sf[f'symforce/{fn}']['median'] / sf[f'ours/{fn}']['median']:.2f} of ours there)"
-                )
+                + ("" if key == "ours" else f" ({sf[f'symforce/{fn}']['median'] / sf[f'ours/{fn}']['median']:.2f})")
                 for fn in sf_functions
             ],
         }
@@ -269,7 +234,6 @@ def _python(results: dict, name: str, py: dict, functions: list[str]) -> dict:
         "sf_functions": sf_functions,
         "batch": batch,
         "n": f"{n:,}",
-        "sf_python": py["symforce_process"]["python"],
     }
 
 
@@ -309,30 +273,45 @@ def _stack(entry: dict, functions: list[str]) -> str:
     return shown + ("" if entry["qualifier"] == "static" else f" ({entry['qualifier']})")
 
 
+def _ops_cell(text: str, notes: list[str]) -> str:
+    """An op count as a table cell; a long one (a step's) goes into ``notes`` and the cell refers to it."""
+    if len(text) <= LONG_CELL:
+        return text
+    if text not in notes:
+        notes.append(text)
+    return f"see note {notes.index(text) + 1}"
+
+
+def _notes(notes: list[str]) -> list[str]:
+    """The numbered notes under a table, wrapped."""
+    return [textwrap.fill(f"{i}. {n}", WIDTH, subsequent_indent="   ") for i, n in enumerate(notes, 1)]
+
+
+def _both(ops: dict, fn: str) -> str:
+    """One op count of our two precisions: the same text once, or "double: ...; float: ..."."""
+    double, single = ops["double"][fn], ops["float"][fn]
+    return double if double == single else f"double: {double}; float: {single}"
+
+
 def _real_world(name: str, r: dict, levels: list[str]) -> dict:
     """One table of a real-world model: a row per function it has, ours only."""
-    rows = []
+    rows, notes = [], []
     for fn in r["functions"]:
-        double, single = r["ops"]["double"][fn], r["ops"]["float"][fn]
+        ops = _both(r["ops"], fn)
         times = [r["timings"].get(f"{precision}/{fn}") for precision in PRECISIONS]
         rows.append({
             "function": fn,
-            "ops": double if double == single else f"double: {double}; float: {single}",
+            "ops": _ops_cell(ops, notes),
             "ns": [_ns(t["median"]) if t else "not timed" for t in times],
             "bytes": [str(r["mcu"][level][fn]["bytes"]) for level in levels],
             "stack": [_stack(r["mcu"][level][fn], r["functions"]) for level in levels],
         })  # fmt: skip
     total = [str(sum(v["bytes"] for v in r["mcu"][level].values())) for level in levels]
-    return {
-        "name": name,
-        "dims": r["dims"],
-        "options": r["options"],
-        "airframe": r["airframe"],
-        "trig_calls": r["trig_calls"],
-        "rows": rows,
-        "total": total,
-        "untimed": [fn for fn in r["functions"] if fn not in r["timed"]],
-    }
+    summary = [
+        name, str(r["dims"]["NX"]), str(r["dims"]["NU"]), str(r["dims"]["NP"]), str(r["dims"]["NY"]),
+        ", ".join(r["options"]), r["airframe"], str(r["trig_calls"]),
+    ]  # fmt: skip
+    return {"name": name, "summary": summary, "rows": rows, "notes": _notes(notes), "total": total}
 
 
 def _real_world_context(results: dict) -> dict:
@@ -342,64 +321,68 @@ def _real_world_context(results: dict) -> dict:
     levels = list(next(iter(real.values()))["mcu"])
     timings = [t for r in real.values() for t in r["timings"].values()]
     worst = {
-        p: max(e for r in real.values() for k, e in r["errors"].items() if k.startswith(p))
-        for p in PRECISIONS
+        p: max(e for r in real.values() for k, e in r["errors"].items() if k.startswith(p)) for p in PRECISIONS
     }
+    library = sorted(
+        {
+            c
+            for r in real.values()
+            for sizes in r["mcu"].values()
+            for v in sizes.values()
+            for c in v["calls"]
+            if c not in r["functions"]
+        }
+    )
+    run = [
+        ("interleaved repeats per timing (the base section's in the run table)", str(results["args"]["real_repeats"])),
+        ("largest interquartile range of a timing, of its median", f"{max((t['q3'] - t['q1']) / t['median'] for t in timings):.0%}"),
+        ("largest relative error against the reference, double / float", f"{worst['double']:.1e} / {worst['float']:.1e}"),
+        ("seconds of the run spent here (mostly building harnesses, reference and op counts)", f"{results['real_world_seconds']:.0f}"),
+        ("library routines called, not counted in the stack", ", ".join(library)),
+    ]  # fmt: skip
     return {
         "real_world": [_real_world(name, r, levels) for name, r in real.items()],
         "real_levels": levels,
-        "real_seconds": f"{results['real_world_seconds']:.0f}",
-        "real_spread": f"{max((t['q3'] - t['q1']) / t['median'] for t in timings):.0%}",
-        "real_errors": {p: f"{e:.1e}" for p, e in worst.items()},
-        "real_library": sorted(
-            {
-                c
-                for r in real.values()
-                for sizes in r["mcu"].values()
-                for v in sizes.values()
-                for c in v["calls"]
-                if c not in r["functions"]
-            }
-        ),
+        "real_run": run,
     }
 
 
 def _simulation_context(results: dict) -> dict:
     sim = results.get("simulation")
     if not sim:
-        return {"simulation": None}
+        return {"simulation": []}
+    single, batch = sim["single"], sim["batch"]
+    rows = [
+        (f"one vehicle, 10 s at 1 kHz (median of {len(single['seconds'])}: "
+         + ", ".join(f"{s:.3f}" for s in single["seconds"]) + " s)",
+         f"{single['median']:.3f} s", f"{1e6 * single['median'] / 10_000:.1f} us"),
+        (f"{batch['n']} vehicles, 10 s at 1 kHz in one batch (1e7 vehicle steps)", f"{batch['median']:.2f} s",
+         f"{batch['steps_per_s']:,.0f} vehicle steps/s"),
+        ("the compiled batch `f` alone, 1e5 states per call", "", f"{sim['f']['ns_per_state']:.1f} ns per state"),
+    ]  # fmt: skip
+    if "f_quat" in sim:
+        rows.append(("the same for `quat_x_real` (no trigonometry)", "", f"{sim['f_quat']['ns_per_state']:.1f} ns per state"))
     rotorpy = sim["rotorpy"]
-    return {
-        "simulation": {
-            "single": f"{sim['single']['median']:.3f}",
-            "single_runs": ", ".join(f"{s:.3f}" for s in sim["single"]["seconds"]),
-            "single_us": f"{1e6 * sim['single']['median'] / 10_000:.1f}",
-            "batch": f"{sim['batch']['median']:.2f}",
-            "batch_rate": f"{sim['batch']['steps_per_s']:,.0f}",
-            "batch_n": sim["batch"]["n"],
-            "f_ns": f"{sim['f']['ns_per_state']:.1f}",
-            "f_quat_ns": f"{sim['f_quat']['ns_per_state']:.1f}" if "f_quat" in sim else None,
-            "rotorpy": None if "error" in rotorpy else {
-                "version": rotorpy["version"],
-                "hz100": f"{rotorpy['hz100']['median']:.2f}",
-                "hz1000": f"{rotorpy['hz1000']['median']:.2f}",
-            },
-            "rotorpy_error": rotorpy.get("error"),
-            "streaming": _streaming(sim.get("streaming")),
-        }
-    }
+    if "error" in rotorpy:
+        rows.append(("RotorPy", f"not run: {rotorpy['error']}", ""))
+    else:
+        what = f"RotorPy {rotorpy['version']} (`spencerfolk/rotorpy`: `Multirotor`, Crazyflie parameters, `SE3Control`, hover)"
+        rows.append((f"{what}, 10 s at 100 Hz", f"{rotorpy['hz100']['median']:.2f} s", ""))
+        rows.append(("RotorPy, 10 s at 1 kHz", f"{rotorpy['hz1000']['median']:.2f} s", ""))
+    return {"simulation": rows, "streaming": _streaming(sim.get("streaming"))}
 
 
-def _streaming(stream: dict | None) -> dict | None:
+def _streaming(stream: dict | None) -> list[tuple[str, str, str]]:
     if not stream:
-        return None
+        return []
     whole, streamed = stream["whole"], stream["streamed"]
-    return {
-        "rows": f"{stream['rows']:,}",
-        "whole": f"{whole['median']:.2f}", "whole_mb": f"{whole['peak_mb']:.0f}",
-        "streamed": f"{streamed['median']:.2f}", "streamed_mb": f"{streamed['peak_mb']:.0f}",
-        "ratio": f"{streamed['median'] / whole['median']:.3f}",
-    }  # fmt: skip
+    ratio = streamed["median"] / whole["median"]
+    return [
+        (f"kept whole in memory, then written (`write_csv`), {stream['rows']:,} rows", f"{whole['median']:.2f} s",
+         f"{whole['peak_mb']:.0f} MB"),
+        ("streamed as the flight goes (`simulate`: `Recorder(\"figures\", file)`)",
+         f"{streamed['median']:.2f} s ({ratio:.3f} x)", f"{streamed['peak_mb']:.0f} MB"),
+    ]  # fmt: skip
 
 
 def _step_context(results: dict) -> dict:
@@ -412,42 +395,108 @@ def _step_context(results: dict) -> dict:
         "ours": "ours (generated C)", "symforce": "SymForce, symbolic step", "symforce_cm": "SymForce, symbolic step, column-major",
         "casadi": "CasADi codegen", "casadi_cse": "CasADi codegen, cse",
     }  # fmt: skip
-    tables = []
+    tables, ops, notes = [], [], []
     for level, models in results["step_levels"].items():
         for name, r in models.items():
-            ours_ops = results["c"][name]["ops"]["ours"] if name in results["c"] else {}
             for precision in PRECISIONS:
                 rows = [{"label": label, "cells": _cells(r, key, precision, functions)} for key, label in labels.items()]
-                tables.append({"name": name, "precision": precision, "level": level, "rows": rows, "ops": None})
+                tables.append({"name": name, "precision": precision, "level": level, "rows": rows})
             if level == "-O2":
-                tables[-1]["ops"] = {
-                    "ours": {fn: ours_ops.get("double", {}).get(fn, "") for fn in functions},
-                    "symforce": r["ops"]["symforce"],
-                    "symforce_cm": r["ops"]["symforce_cm"],
-                }
-    return {"step": tables, "step_functions": functions}
+                ours = results["c"][name]["ops"]["ours"].get("double", {}) if name in results["c"] else {}
+                ops.append({
+                    "name": name, "ours": [_ops_cell(ours.get(fn, ""), notes) for fn in functions],
+                    "symforce": [str(r["ops"]["symforce"].get(fn, "")) for fn in functions],
+                    "symforce_cm": [str(r["ops"]["symforce_cm"].get(fn, "")) for fn in functions],
+                })  # fmt: skip
+    return {"step": tables, "step_functions": functions, "step_ops": ops, "step_notes": _notes(notes)}
+
+
+def _short_path(flag: str) -> str:
+    """``-I/long/path/to/eigen3`` as ``-I.../include/eigen3``: the page names the Eigen it is."""
+    if not flag.startswith("-I"):
+        return flag
+    parts = PurePath(flag[2:]).parts
+    return "-I" + ("..." + "/".join(("",) + parts[-2:]) if len(parts) > 3 else flag[2:])
+
+
+def _flags(results: dict) -> list[tuple[str, str, str]]:
+    """The flags table: which implementations, compiler and flags, per kind of build."""
+    flags = results.get("flags")
+    if not flags:
+        return []
+    languages = {}
+    for c in results["c"].values():
+        for key, langs in c.get("languages", {}).items():
+            for lang in langs:
+                languages.setdefault(lang, {}).setdefault(key, None)
+    rows = []
+    for lang, unit in flags["units"].items():
+        who = [label for k, label in BUILT.items() if k in languages.get(lang, {})] + ["the harness"] * (lang == "c")
+        who = ", ".join(who)
+        command = " ".join([unit["compiler"], "<level>", *unit["flags"], *map(_short_path, unit["includes"])])
+        rows.append((f"timed {'C++' if lang == 'c++' else 'C'} units", who, f"`{command}`"))
+    rows.append(("`<level>` of the timed units", "a table per level", "; ".join(f"`{' '.join(v)}`" for v in flags["levels"].values())))
+    mcu = flags["mcu"]
+    command = " ".join([mcu["compiler"], "<level>", *mcu["flags"]])
+    rows.append((f"Cortex-M4F sizes, {' and '.join(mcu['levels'])}", "ours (adds `-std=c99`), CasADi", f"`{command}`"))
+    rows.append(("Python section", "CasADi Functions, compiled by `derive.casadi_backend` ($CC, else cc, gcc or clang)",
+                 f"`cc {' '.join(flags['casadi_python'])}`"))  # fmt: skip
+    return rows
+
+
+def _run(results: dict) -> list[tuple[str, str]]:
+    """The "this run" table: when, where, how loaded, with which repeats."""
+    args, m = results["args"], results["machine"]
+    loaded = max(results["busy_start"], results["busy_end"]) > 0.1 or results["load_start"][0] > 1.0
+    command = f".venv/bin/python -m bench.run --models {' '.join(results['models'])} --repeats {args['repeats']}"
+    if results.get("real_world"):
+        command += f" --real-models {' '.join(results['real_world'])} --real-repeats {args['real_repeats']}"
+    return [
+        ("measured", time.strftime("%Y-%m-%d")),
+        ("wall time of the run (after set-up)", f"{results['seconds']:.0f} s"),
+        ("machine", f"{m['cpu']}, {m['cores']} cores ({m['os']})"),
+        ("load average (1, 5, 15 min), start / end", " / ".join(", ".join(f"{v:.2f}" for v in results[k]) for k in ("load_start", "load_end"))),
+        ("cores kept busy by other processes, 1 s before / after", f"{results['busy_start']:.0%} / {results['busy_end']:.0%}"
+         + (": other work shared the cores, absolute times are noisy" if loaded else ": otherwise idle")),
+        ("C timings", f"median of {args['repeats']} interleaved repeats, batches of about {args['batch_ms']} ms"),
+        ("largest interquartile range of a C timing, of its median", f"{_spread(results):.0%}"),
+        ("Python per call", f"median of {args['py_repeats']} interleaved repeats of 1000 calls"),
+        ("Python batches / trajectories", f"median of {args['batch_repeats']} / {args['traj_repeats']} interleaved repeats"),
+        ("the command (once both venvs exist)", f"`{command}`"),
+    ]  # fmt: skip
+
+
+def _tools(m: dict) -> list[tuple[str, str]]:
+    return [
+        ("gcc, g++ (every timed translation unit)", f"{m['gcc']}; {m['g++']}"),
+        ("clang (installed, not used for the timings)", m["clang"]),
+        ("arm-none-eabi-gcc", m["arm-none-eabi-gcc"]),
+        ("Python", f"{m['python']} (CPython)"),
+        ("SymPy / CasADi / numpy", f"{m['sympy']} / {m['casadi']} / {m['numpy']}"),
+        ("SymForce, and the Eigen it is compiled with", f"{m['symforce']} (PyPI, in `.venv-bench`); Eigen {m['eigen']}"),
+    ]  # fmt: skip
+
+
+def _generation(g: dict) -> tuple[str, str, str, str]:
+    """The generation row: runs, median, each run's seconds, files written."""
+    return str(len(g["seconds"])), f"**{g['median']:.1f} s**", ", ".join(f"{s:.1f}" for s in g["seconds"]) + " s", str(g["files"])
 
 
 def markdown(results: dict) -> str:
     """The text of docs/benchmarks.md."""
     functions = list(results["functions"])
-    loaded = max(results["busy_start"], results["busy_end"]) > 0.1 or results["load_start"][0] > 1.0
+    ops_notes: list[str] = []
     context = {
-        "date": time.strftime("%Y-%m-%d"),
-        "seconds": f"{results['seconds']:.0f}",
-        "machine": results["machine"],
-        "args": results["args"],
-        "models": results["models"],
-        "load_start": ", ".join(f"{v:.2f}" for v in results["load_start"]),
-        "load_end": ", ".join(f"{v:.2f}" for v in results["load_end"]),
-        "busy": f"{results['busy_start']:.0%} / {results['busy_end']:.0%}",
-        "loaded": loaded,
+        "run": _run(results),
+        "tools": _tools(results["machine"]),
+        "flags": _flags(results),
         "noise": f"{NOISE:.0%}",
-        "targets": _targets(results),
+        "levels": ", ".join(results["levels"]),
+        "targets": targets(results),
         "functions": functions,
-        "signatures": results["functions"],
-        "spread": f"{_spread(results):.0%}",
-        "levels": list(results["levels"]),
+        "signatures": [
+            (fn, ", ".join(s["inputs"]), ", ".join(s["outputs"])) for fn, s in results["functions"].items()
+        ],
         "c_tables": [
             {"name": name, "precision": precision, "level": level, **_c_table(c, precision, functions)}
             for level, models in results["levels"].items()
@@ -458,23 +507,25 @@ def markdown(results: dict) -> str:
             {
                 "name": name,
                 "function": fn,
-                "ours": c["ops"]["ours"],
-                "sympy": c["ops"]["sympy"].get(fn, ""),
-                "symforce": c["ops"]["symforce"].get(fn, ""),
-                "symforce_cm": c["ops"]["symforce_cm"].get(fn, ""),
+                "ours": _ops_cell(_both(c["ops"]["ours"], fn), ops_notes),
+                "sympy": str(c["ops"]["sympy"].get(fn, "4 x f + stages")),
+                "symforce": str(c["ops"]["symforce"].get(fn, "")),
+                "symforce_cm": str(c["ops"]["symforce_cm"].get(fn, "")),
             }
             for name, c in results["c"].items()
             for fn in functions
         ],
-        "python": [_python(results, name, py, functions) for name, py in results["python"].items()],
+        "ops_notes": _notes(ops_notes),
+        "python": [_python(name, py, functions) for name, py in results["python"].items()],
+        "sf_python": next(iter(results["python"].values()))["symforce_process"]["python"],
         "trajectories": [_trajectory(name, tr) for name, tr in results["trajectory"].items()],
-        "generation": results["generation"],
+        "generation": [_generation(results["generation"])],
         "mcu": [
             {**_mcu(name, m, functions), "level": level}
             for level, sizes in results["mcu_levels"].items()
             for name, m in sizes.items()
         ],
-        "mcu_target": results["mcu_target"],
+        "mcu_target": "`" + "` + `".join(results["mcu_target"]) + "`",
         **_real_world_context(results),
         **_simulation_context(results),
         **_step_context(results),

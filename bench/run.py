@@ -5,6 +5,7 @@ Run from the repository root (``make bench`` runs the first form, after setting 
     .venv/bin/python -m bench.run [all] [--models table6_plus quat_x] [--repeats 51] [--quick]
                                   [--real-models table6_x_real quat_x_real quat_x_dc] [--real-repeats 21]
     .venv/bin/python -m bench.run report          # docs/benchmarks.md again from build/bench/results.json
+    .venv/bin/python -m bench.run --diagnose      # what bounds each missed target, from the same results
     .venv-bench/bin/python -m bench.run symforce-gen --build B --models M ...      (run by ``all``)
     .venv-bench/bin/python -m bench.run symforce-python --build B --models M        (run by ``all``)
 
@@ -13,11 +14,13 @@ harness is built under build/bench/ and every implementation of every benchmarke
 (:data:`bench.sources.BENCHED`, from the declarations) is checked against the reference
 (:mod:`derive.reference`) before anything is timed (a disagreement aborts with a message naming
 it); C timings, Python timings (per call and batches, CasADi's included), whole trajectories, the
-wall time of ``python -m derive generate``, op counts (from the printer) and Cortex-M4F sizes are
+wall time of ``python -m derive generate``, op counts (the generated comments) and Cortex-M4F sizes are
 measured; then the real-world models (bench/realworld.py: ours only, every function each has, op
 counts, checked ns per call, Cortex-M4F bytes and stack at -Os and -O2); the raw numbers go to
 build/bench/results.json and the report (bench/report.py, templates/bench/benchmarks.md.j2) to
-docs/benchmarks.md.
+docs/benchmarks.md; the diagnosis of the missed targets (bench/diagnose.py: the floors, the
+instruction counts of the compiled code) to build/bench/diagnosis.md, and to stdout with
+``--diagnose``, which runs nothing and reads the last run's results.
 """
 
 from __future__ import annotations
@@ -38,12 +41,12 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from bench import cbench, mcu, pybench, realworld, report, simbench, sources, stepjac
+from bench import cbench, diagnose, mcu, pybench, realworld, report, simbench, sources, stepjac
 from bench.cbench import CHECK_ROWS, TABLE_ROWS
 from bench.sources import BENCHED
 from derive import casadi_backend as cb
 from derive.airframes import builtin_airframe
-from derive.codegen import C_TARGETS, c_ops
+from derive.codegen import C_TARGETS
 from derive.functions import by_name
 from derive.physics import build_model
 from derive.reference import DT, assert_close, reference
@@ -126,12 +129,6 @@ def _bench_python(command: str, args: argparse.Namespace, models: list[str]) -> 
 # -- C ---------------------------------------------------------------------------------------------------
 
 
-def our_ops(model_name: str) -> dict[str, dict[str, str]]:
-    """Our op counts per precision: the text of each generated function's comment."""
-    model = build_model(model_name)
-    return {t.precision: c_ops(model, t) for t in C_TARGETS}
-
-
 def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Path, level: str = "-O2") -> dict:
     model, frame, entry = build_model(name), builtin_airframe(AIRFRAME), manifest["models"][name]
     impls = []
@@ -170,9 +167,11 @@ def c_benchmarks(name: str, manifest: dict, args: argparse.Namespace, build: Pat
     return {
         "timings": {"/".join(k): v for k, v in timings.items()},
         "labels": {f"{i.key}/{i.precision}": i.label for i in impls},
+        # the language of each implementation's translation units (ours: the generated C), for the flags table
+        "languages": {i.key: sorted({lang for _, _, lang in i.sources} or {"c"}) for i in impls},
         "errors": errors,
         "ops": {
-            "ours": our_ops(name),
+            "ours": sources.ours_ops(model),
             "sympy": next(i.ops for i in impls if i.key == "sympy"),
             "symforce": {**entry["ops"], "rk4": entry["step"]["ops"]["rk4"]},
             "symforce_cm": entry["ops_column_major"],
@@ -337,6 +336,19 @@ def generation(repeats: int) -> dict:
     return {"seconds": times, "median": statistics.median(times), "files": files}
 
 
+def build_flags() -> dict:
+    """How each side is compiled, for the page: the harness's units per language (:data:`bench.cbench.FLAGS`,
+    after the level's flags), the Cortex-M4F builds (:mod:`bench.mcu`) and CasADi's compiled Functions
+    in the Python section (``derive.casadi_backend.CFLAGS``)."""
+    return {
+        "units": {lang: {"compiler": f.compiler, "flags": list(f.flags), "includes": list(f.includes)}
+                  for lang, f in cbench.FLAGS.items()},
+        "levels": {level: list(flags) for level, flags in cbench.LEVELS.items()},
+        "mcu": {"compiler": mcu.CC, "levels": list(mcu.LEVELS), "flags": mcu.MCU_FLAGS[1:] + mcu.SECTIONS},
+        "casadi_python": list(cb.CFLAGS),
+    }  # fmt: skip
+
+
 def run_all(args: argparse.Namespace) -> dict:
     """Everything ``make bench`` measures, in one results dict."""
     build = Path(args.build)
@@ -356,6 +368,7 @@ def run_all(args: argparse.Namespace) -> dict:
         fn.name: {"targets": sorted(fn.targets), "inputs": list(fn.inputs), "outputs": list(fn.outputs)}
         for fn in BENCHED
     }
+    results["flags"] = build_flags()
     results["c"], results["levels"], harnesses = {}, {}, {}
     for level in cbench.LEVELS:  # -O2 first: its harness is the one Python and trajectories reuse
         results["levels"][level] = {}
@@ -433,6 +446,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--traj-repeats", type=int, default=7)
     parser.add_argument("--derive-repeats", type=int, default=3)
     parser.add_argument("--quick", action="store_true", help="few repeats: checks that everything runs")
+    parser.add_argument(
+        "--diagnose",
+        action="store_true",
+        help="run nothing: print what bounds each missed target in the last run (BUILD/results.json): "
+        "the floors, the compiled code's instruction counts; also written to BUILD/diagnosis.md",
+    )
     parser.add_argument("--build", type=Path, default=ROOT / "build" / "bench")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks.md")
     args = parser.parse_args(argv)
@@ -455,13 +474,19 @@ def main(argv: list[str] | None = None) -> int:
         manifest, inputs = args.build / "symforce" / "manifest.json", args.build / name / "python_inputs.npz"
         print(json.dumps(pybench.symforce_python(manifest, name, inputs, args.py_repeats)))
         return 0
-    if args.command == "report":
+    if args.diagnose or args.command == "report":
         results = json.loads((args.build / "results.json").read_text(encoding="utf-8"))
+        if args.diagnose:
+            text = diagnose.text(results)
+            (args.build / "diagnosis.md").write_text(text, encoding="utf-8")
+            print(text, end="")
+            return 0
     else:
         results = run_all(args)
         (args.build / "results.json").write_text(json.dumps(results, indent=1, default=str), encoding="utf-8")
     args.out.write_text(report.markdown(results), encoding="utf-8")
-    print(f"bench: wrote {args.out} from {args.build / 'results.json'}")
+    (args.build / "diagnosis.md").write_text(diagnose.text(results), encoding="utf-8")
+    print(f"bench: wrote {args.out} and {args.build / 'diagnosis.md'} from {args.build / 'results.json'}")
     return 0
 
 

@@ -6,7 +6,7 @@
   100 Hz), from the Python API (:func:`derive.sim.run.simulate`), the library already built;
 * 1000 such vehicles in one batch (1e7 vehicle steps);
 * the compiled batch ``f`` alone (ns per state, 1e5 states per call);
-* a long flight's CSV (``rigid_x`` open loop, 2000 s at 1 kHz, 100 Hz records: 200,002 rows) made
+* a long flight's CSV (``rigid_x`` open loop, 2000 s at 1 kHz, 100 Hz records) made
   two ways: the flight kept whole in memory and then written (``write_csv``, as before the CSV was
   streamed), and streamed as the flight goes (what ``simulate`` does); seconds and peak traced
   memory (tracemalloc, which numpy reports its arrays to) of each;

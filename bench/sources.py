@@ -8,13 +8,19 @@ harness calls them all through the same pointer types. Outputs are dense and row
 (every entry written), as in our generated C; ``jacobians_sparse``'s are the vectors of A's and B's
 structural non-zeros in the order of ``derive.functions.jacobian_pattern``.
 
-SymPy has no RK4: its ``rk4`` is composed around its ``f`` by :func:`derive.codegen.c_rk4_statements`,
-the very statements our own ``rk4`` is made of. SymForce's is its symbolic step (bench/symforce_gen.py).
+SymPy has no RK4: its ``rk4`` is the classical step around its ``f`` (:func:`rk4_statements`: four
+calls, the stage updates in loops, the structure of our float ``rk4`` at -Os). SymForce's is its
+symbolic step (bench/symforce_gen.py).
+
+Our own operation counts (:func:`ours_ops`) are read from the comments of the committed generated C,
+the very files the harness compiles.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import sympy as sp
@@ -22,9 +28,9 @@ from sympy.codegen.ast import float32, real
 from sympy.printing.c import C99CodePrinter
 
 from derive.casadi_backend import build_functions
-from derive.codegen import c_rk4_statements
+from derive.codegen import C_TARGETS
 from derive.functions import Array, Function, by_name, for_target
-from derive.model import Model
+from derive.model import QUATERNION_MIN_NORM2, Model
 
 __all__ = [
     "BENCHED",
@@ -40,6 +46,8 @@ __all__ = [
     "eigen_view",
     "empty_source",
     "floor_source",
+    "ours_ops",
+    "rk4_statements",
     "stores_source",
     "symforce_source",
     "sympy_source",
@@ -63,6 +71,22 @@ def benched(model: Model | None = None) -> tuple[Function, ...]:
 #: output_jacobians exist only in models with outputs, the real-world ones, see bench/realworld.py).
 BENCHED: tuple[Function, ...] = tuple(fn for fn in benched() if fn.name not in ("h", "output_jacobians"))
 CTYPE = {"double": "double", "float": "float"}
+GENERATED_C = Path(__file__).resolve().parent.parent / "generated" / "c"
+
+
+def ours_ops(model: Model, folder: Path = GENERATED_C) -> dict[str, dict[str, str]]:
+    """Our operation counts per precision and public function: the text of the "Operations after
+    CSE" comment of each function of ``generated/c/<model>.c`` and ``<model>_f32.c``."""
+    out = {}
+    for target in C_TARGETS:
+        prefix = f"{model.name}{target.suffix}_"
+        text = (folder / f"{prefix[:-1]}.c").read_text(encoding="utf-8")
+        comment = rf"^ \* Operations after CSE: (.+)\.\n \*/\n(static )?void {prefix}(\w+)\("
+        found = re.finditer(comment, text, re.MULTILINE)
+        out[target.precision] = {m[3]: m[1] for m in found if not m[2]}
+        if not out[target.precision]:
+            raise RuntimeError(f"bench: no operation counts in {folder / (prefix[:-1] + '.c')}")
+    return out
 
 
 @dataclass
@@ -98,13 +122,35 @@ def _prefix(key: str, precision: str) -> str:
     return key if precision == "double" else f"{key}32"
 
 
-def _rk4(model: Model, prefix: str, precision: str, fn: Function) -> str:
-    """An RK4 step around ``<prefix>_<model>_f`` with the stage statements of our own rk4."""
-    body = "".join(
-        f"    {line}\n"
-        for line in c_rk4_statements(model, precision, f"{prefix}_{model.name}_f").splitlines()
+def rk4_statements(model: Model, precision: str, stage: str) -> str:
+    """The statements of one classical RK4 step around the C function ``stage(state, u, p, out)``:
+    four calls, the stage updates in loops, the quaternion (if any) renormalized as our step does
+    (left unchanged at a squared norm of at most ``QUATERNION_MIN_NORM2`` or NaN)."""
+    t, n = CTYPE[precision], model.nx
+    num = lambda v: _printer(precision).doprint(sp.Float(v))
+    lines = [f"{t} {k}[{n}];" for k in ("k1", "k2", "k3", "k4", "xt")]
+    lines += [f"const {t} half_dt = {num(0.5)}*dt;", f"const {t} sixth_dt = dt/{num(6)};", f"{stage}(x, u, p, k1);"]
+    for k, previous, h in (("k2", "k1", "half_dt"), ("k3", "k2", "half_dt"), ("k4", "k3", "dt")):
+        lines += [f"for (int i = 0; i < {n}; ++i) {{ xt[i] = x[i] + {h}*{previous}[i]; }}", f"{stage}(xt, u, p, {k});"]
+    lines.append(
+        f"for (int i = 0; i < {n}; ++i) {{ x_next[i] = x[i] + sixth_dt*(k1[i] + {num(2)}*(k2[i] + k3[i]) + k4[i]); }}"
     )
-    return f"#define {model.name.upper()}_NX {model.nx}\n{c_signature(fn, _symbol(prefix, model, fn), precision)}\n{{\n{body}}}\n"
+    if model.unit_quaternion:
+        sqrt = "sqrt" if precision == "double" else "sqrtf"
+        lines += [
+            f"const {t} qn2 = " + " + ".join(f"x_next[{i}]*x_next[{i}]" for i in model.unit_quaternion) + ";",
+            f"if (qn2 > {num(QUATERNION_MIN_NORM2)}) {{",
+            f"    const {t} qs = {num(1)}/{sqrt}(qn2);",
+            *[f"    x_next[{i}] *= qs;" for i in model.unit_quaternion],
+            "}",
+        ]
+    return "\n".join(lines)
+
+
+def _rk4(model: Model, prefix: str, precision: str, fn: Function) -> str:
+    """An RK4 step around ``<prefix>_<model>_f`` (:func:`rk4_statements`)."""
+    body = "".join(f"    {line}\n" for line in rk4_statements(model, precision, f"{prefix}_{model.name}_f").splitlines())
+    return f"{c_signature(fn, _symbol(prefix, model, fn), precision)}\n{{\n{body}}}\n"
 
 
 # -- SymPy's own printing: sympy.cse + C99CodePrinter, no tweaks --------------------------------------

@@ -12,10 +12,9 @@ default settings and its own CSE:
   column-major, so A^T's storage is A row-major, the layout of ours);
 * Python (``PythonConfig()``): the same functions, numpy arrays out.
 
-SymForce has no RK4 of its own. For the main tables the harness composes one around the C++ ``f``,
-as ours composes its ``f``; :func:`generate_step` also writes the step symbolically, four stages of
-``f`` at symbolic stage points, so that SymForce's CSE spans them, and differentiates it for the
-step's Jacobians (bench/stepjac.py times those).
+SymForce has no RK4 of its own: :func:`generate_step` writes the step symbolically, four stages of
+``f`` at symbolic stage points, so that SymForce's CSE spans them (the ``rk4`` of every table), and
+differentiates it for the step's Jacobians (bench/stepjac.py times those).
 ``DIR/symforce/manifest.json`` lists the files, function names and SymForce's "Total ops" per function.
 """
 

@@ -30,7 +30,7 @@ from derive.printing import (
     python_entry,
 )  # fmt: skip
 
-__all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_ops", "c_outputs", "c_rk4_statements", "python_outputs"]
+__all__ = ["C_TARGETS", "CTarget", "build_fragments", "c_outputs", "python_outputs"]
 
 
 @dataclass(frozen=True)
@@ -340,21 +340,6 @@ def _rk4_context(model: Model, target: CTarget, stage: str, literals: dict | Non
         "lit": literals, "quaternion": list(model.unit_quaternion), "angles": [], "unrolled": False, "inline": None,
         "sqrt": f"sqrt{suffix}", "sin": f"sin{suffix}", "cos": f"cos{suffix}",
     }  # fmt: skip
-
-
-def c_ops(model: Model, target: CTarget) -> dict[str, str]:
-    """The operation counts of the public functions of one C file, as their comments give them."""
-    printed = print_c(model, for_target(target.target, model=model), target.precision, target.hoist_step)
-    prefix = f"{model.name}{target.suffix}_"
-    return {fn["name"].removeprefix(prefix): fn["ops"] for fn in _c_functions(model, target, printed) if not fn["storage"]}
-
-
-def c_rk4_statements(model: Model, precision: str, stage: str) -> str:
-    """The statements of one RK4 step around the C function ``stage(state, u, p, out)`` (four calls,
-    the stage updates in loops), as the float ``rk4`` writes them at -Os; the benchmark composes
-    other tools' RK4 with it."""
-    target = next(t for t in C_TARGETS if t.precision == precision)
-    return render.render_macro("c/macros.j2", "rk4_steps", _rk4_context(model, target, stage))
 
 
 def c_outputs(model: Model, airframe: Airframe, functions: tuple[Function, ...] = FUNCTIONS) -> list[render.Output]:
