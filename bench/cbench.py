@@ -85,9 +85,10 @@ class Flags:
 #: The one declaration of how every translation unit of a harness is compiled (ours, every other
 #: implementation, the harness itself), per language, after the level's flags; docs/benchmarks.md
 #: prints it. Each tool is built as its users build it, a Release build: CMake's Release defines
-#: NDEBUG, and so does every SymForce user's build. Without it Eigen's ``eigen_assert`` checks (the
-#: size and alignment checks of every ``Map`` and coefficient access) run inside SymForce's C++. The
-#: C units (our generated C, SymPy's printer, CasADi's code generation, the floors, the harness)
+#: NDEBUG, and so does every SymForce user's build. Without it Eigen compiles its ``eigen_assert``
+#: checks into SymForce's C++; at these fixed sizes gcc folds them all away, but the code it makes of
+#: Eigen's assignments differs, and so does SymForce's time, for some functions in either direction.
+#: The C units (our generated C, SymPy's printer, CasADi's code generation, the floors, the harness)
 #: contain no ``assert``: NDEBUG changes nothing there, and is set all the same, one rule for all.
 FLAGS = {
     "c": Flags("gcc", ("-std=c99", "-fPIC", "-DNDEBUG")),

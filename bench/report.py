@@ -117,7 +117,8 @@ def _target(kind: str, where: str, measured: float, limit: float, shown: str, re
     for bench/diagnose.py."""
     met, ratio = measured <= limit, measured / limit
     noisy = " (within noise)" if abs(ratio - 1) < NOISE else ""
-    margin = (f"{1 - ratio:.0%} below" if met else f"{ratio - 1:.0%} above") + noisy
+    share = lambda v: f"{v:.0%}" if v >= 0.005 else f"{v:.1%}" if v >= 0.0005 else "<0.1%"  # not "0%"
+    margin = (f"{share(1 - ratio)} below" if met else f"{share(ratio - 1)} above") + noisy
     result = "met" if met else "over (reported)" if reported else "**missed**"
     title, bound = TARGETS[kind]
     return {
@@ -191,6 +192,16 @@ def targets(results: dict) -> list[dict]:
 
 
 def _python(name: str, py: dict, functions: list[str]) -> dict:
+    """The Python tables of one model: per call (and beside SymForce's Python, in its process), batches."""
+    labels = {
+        "ours": "ours: generated Python (`math`, lists)", "lambdify": "SymPy `lambdify` (`math`, lists)",
+        "casadi": "CasADi Function (compiled), numpy in, DM out",
+        "ours_sf": "ours, in the .venv-bench process beside SymForce",
+        "symforce": "SymForce Python backend (numpy arrays in and out)",
+        "ours_numpy": f"ours: `generated/python/{name}_numpy.py`",
+        "casadi_batch": "CasADi mapped Function (`evaluate_batch`, numpy in and out)",
+        "lambdify_numpy": "SymPy `lambdify` (numpy): `derive.reference`, RK4 around its f",
+    }  # fmt: skip
     pc, sf = py["per_call"], py["symforce_process"]["results"]
     per_call = []
     for key in ("ours", "lambdify", "casadi"):
@@ -203,11 +214,11 @@ def _python(name: str, py: dict, functions: list[str]) -> dict:
             cells.append(
                 "" if v is None else f"**{_us(v['median'])}**" if key == "ours" else _us(v["median"]) + ratio
             )
-        per_call.append({"key": key, "cells": cells})
+        per_call.append({"label": labels[key], "cells": cells})
     sf_functions = [fn for fn in functions if f"symforce/{fn}" in sf]
     symforce = [
         {
-            "key": key,
+            "label": labels["ours_sf" if key == "ours" else key],
             "cells": [
                 _us(sf[f"{key}/{fn}"]["median"])
                 + ("" if key == "ours" else f" ({sf[f'symforce/{fn}']['median'] / sf[f'ours/{fn}']['median']:.2f})")
@@ -219,7 +230,7 @@ def _python(name: str, py: dict, functions: list[str]) -> dict:
     b, n = py["batch"]["results"], py["batch"]["n"]
     batch = [
         {
-            "key": key,
+            "label": labels[key],
             "cells": [
                 f"{b[f'{key}/{fn}']['median'] / n * 1e9:.1f}" if f"{key}/{fn}" in b else ""
                 for fn in functions
