@@ -54,15 +54,16 @@ _LIBRARY_USERS = ("test_codegen_c.py", "test_cross_implementations.py", "test_ev
 
 #: What ``make test-fast`` (``-m "not slow"``) leaves out, for the edit-test loop: the external tools
 #: (MISRA, EVA, QEMU firmware, FMPy, MicroPython, the installed wheel) and the builds of every model's C
-#: in other configurations (sanitizers, clang, the size configuration, Cortex-M4F), files and node ids
-#: by prefix. ``make test`` (CI) runs everything.
+#: in other configurations (sanitizers, clang, the size configuration, Cortex-M4F) and of the custom
+#: all-aero-options model, and the full derivation; files and node ids by prefix. ``make test`` (CI)
+#: runs everything.
 SLOW = (
     "test_misra.py", "test_eva.py", "test_firmware.py", "test_fmu.py", "test_wheel.py", "test_consumers.py",
     "test_codegen_sanitize.py", "test_codegen_python.py::test_micropython",
     "test_codegen_c.py::test_every_file_compiles_warning_free[double-clang", "test_codegen_c.py::test_every_file_compiles_warning_free[float-clang",
     "test_codegen_c.py::test_the_size_build", "test_codegen_c.py::test_float_build_cross_compiles",
     "test_generation.py::test_check_generated_names_exactly", "test_generation.py::test_committed_files_match",
-    "test_generation.py::test_every_output_starts",
+    "test_generation.py::test_every_output_starts", "test_aero.py::test_generated_c_of_the_aero_options",
 )  # fmt: skip
 
 
