@@ -55,7 +55,8 @@ _LIBRARY_USERS = ("test_codegen_c.py", "test_cross_implementations.py", "test_ev
 #: What ``make test-fast`` (``-m "not slow"``) leaves out, for the edit-test loop: the external tools
 #: (MISRA, EVA, QEMU firmware, FMPy, MicroPython, the installed wheel) and the builds of every model's C
 #: in other configurations (sanitizers, clang, the size configuration, Cortex-M4F) and of the custom
-#: all-aero-options model, and the full derivation; files and node ids by prefix. ``make test`` (CI)
+#: all-aero-options model, the DC-motor model's cross-implementation cases (its reference takes the
+#: longest to build; every other model's run), and the full derivation; files and node ids by prefix. ``make test`` (CI)
 #: runs everything.
 SLOW = (
     "test_misra.py", "test_eva.py", "test_firmware.py", "test_fmu.py", "test_wheel.py", "test_consumers.py",
@@ -64,6 +65,8 @@ SLOW = (
     "test_codegen_c.py::test_the_size_build", "test_codegen_c.py::test_float_build_cross_compiles",
     "test_generation.py::test_check_generated_names_exactly", "test_generation.py::test_committed_files_match",
     "test_generation.py::test_every_output_starts", "test_aero.py::test_generated_c_of_the_aero_options",
+    "test_cross_implementations.py::test_every_implementation_matches_the_reference[quat_x_dc-",
+    "test_cross_implementations.py::test_generated_c_equals_casadi_directly[quat_x_dc]",
 )  # fmt: skip
 
 
