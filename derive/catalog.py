@@ -6,6 +6,7 @@ The real-world models are base models with options of :mod:`derive.options`, dec
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import cache
 
 from derive import options, physics
@@ -13,7 +14,9 @@ from derive.airframes import DEFAULT_AIRFRAME
 from derive.model import Model
 from derive.wording import did_you_mean, shown
 
-__all__ = ["ALL_MODELS", "BASE_MODELS", "DC_AIRFRAME", "REAL_WORLD", "build", "custom", "default_airframe"]
+__all__ = [
+    "ALL_MODELS", "BASE_MODELS", "DC_AIRFRAME", "REAL_WORLD", "build", "check_options", "custom", "default_airframe",
+]  # fmt: skip
 
 BASE_MODELS = physics.MODEL_NAMES
 #: Real-world model -> (base model, options in the order of :data:`derive.options.OPTIONS`).
@@ -44,27 +47,34 @@ def build(name: str) -> Model:
     raise ValueError(f"unknown model {shown(name)}{did_you_mean(name, ALL_MODELS)}; choose from {', '.join(ALL_MODELS)}")
 
 
-def custom(base: str, chosen: tuple[str, ...]) -> Model:
-    """A base model with any of the options of :mod:`derive.options`, named ``<base>_<option>_...``.
-
-    Raises
-    ------
-    ValueError
-        For a base that is not one of :data:`BASE_MODELS`, an option that is not one of
-        :data:`derive.options.OPTIONS` (the message names it and the known ones), or no option.
-    """
-    if base not in BASE_MODELS:
-        raise ValueError(
-            f"options apply to the base models {', '.join(BASE_MODELS)}, not {shown(base)}"
-            f"{did_you_mean(base, BASE_MODELS)}"
-        )
+def check_options(base: str, chosen: Sequence[str]) -> None:
+    """Refuse what :func:`custom` cannot build: an option that is not one of
+    :data:`derive.options.OPTIONS` (named, with the closest one and the known ones), a base that is
+    not one of :data:`BASE_MODELS` (a real-world model says which options it has), or no option."""
     unknown = [o for o in chosen if o not in options.OPTIONS]
     if unknown:
         raise ValueError(
             f"unknown option {shown(unknown[0])}{did_you_mean(unknown[0], options.OPTIONS)}; "
             f"the options are {', '.join(options.OPTIONS)}"
         )
+    if base not in BASE_MODELS:
+        own = f" (a built-in model with its own options: {', '.join(REAL_WORLD[base][1])})" if base in REAL_WORLD else ""
+        raise ValueError(
+            f"options apply to the base models {', '.join(BASE_MODELS)}, not {shown(base)}"
+            f"{did_you_mean(base, BASE_MODELS)}{own}"
+        )
     if not chosen:
         raise ValueError(f"no options given for {base}: choose from {', '.join(options.OPTIONS)}")
+
+
+def custom(base: str, chosen: tuple[str, ...]) -> Model:
+    """A base model with any of the options of :mod:`derive.options`, named ``<base>_<option>_...``.
+
+    Raises
+    ------
+    ValueError
+        What :func:`check_options` refuses.
+    """
+    check_options(base, chosen)
     ordered = tuple(o for o in options.OPTIONS if o in chosen)
     return options.real_world(physics.build_model(base), ordered, "_".join((base, *ordered)))

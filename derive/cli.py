@@ -11,6 +11,7 @@ not finite).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -20,7 +21,7 @@ import sys
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
@@ -42,6 +43,10 @@ from derive.physics import MODEL_NAMES, build_model
 from derive.render import Output
 from derive.sim.errors import ScenarioError, SimulationError
 from derive.wording import did_you_mean, shown
+
+if TYPE_CHECKING:  # the simulation imports matplotlib and the compiled plant: only for simulate
+    from derive.sim.result import Result
+    from derive.sim.scenario import Scenario
 
 __all__ = [
     "EXIT_CODES",
@@ -279,11 +284,10 @@ def _free_space(path: Path) -> int:
 
 
 def _size(n: float) -> str:
-    for unit in ("bytes", "kB", "MB", "GB", "TB", "PB"):
-        if n < 1000 or unit == "PB":
-            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.3g} {unit}"
-        n /= 1000
-    raise AssertionError  # pragma: no cover
+    """A size in bytes as people read it: 950 bytes, 12.4 kB, ... up to PB."""
+    units = ("bytes", "kB", "MB", "GB", "TB", "PB")
+    power = 0 if n < 1000 else min(int(math.log10(n) // 3), len(units) - 1)
+    return f"{n:.0f} bytes" if power == 0 else f"{n / 1000**power:.3g} {units[power]}"
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -318,11 +322,9 @@ def _simulate(args: argparse.Namespace) -> int:
     written: list[Path] = []
     progress = None if sys.stderr.isatty() else False
     try:
-        if args.no_csv:
-            result = sc.run(backend=args.backend, progress=progress, recorder=Recorder(keep="figures"))
-        else:
-            with files.atomic_file(csv_path) as fh:
-                result = sc.run(backend=args.backend, progress=progress, recorder=Recorder("figures", fh))
+        with contextlib.nullcontext() if args.no_csv else files.atomic_file(csv_path) as fh:
+            result = sc.run(backend=args.backend, progress=progress, recorder=Recorder("figures", fh))
+        if not args.no_csv:
             written.append(csv_path)
             written.append(files.write_atomic(meta_path, _metadata(sc, result)))
         if not args.no_figures:
@@ -352,7 +354,7 @@ def _written(paths: Sequence[Path]) -> str:
     return "written before it: " + ", ".join(map(str, paths)) if paths else "nothing was written"
 
 
-def _metadata(sc, result) -> str:
+def _metadata(sc: Scenario, result: Result) -> str:
     """DIR/<scenario>.json: what the CSV beside it holds (scenario, model, the unit of every column,
     the versions that made it), so that the CSV stays a plain table with one header line."""
     import importlib.metadata

@@ -79,9 +79,9 @@ def _key(check: Check) -> str:
     cppcheck = shutil.which("cppcheck") or "cppcheck"
     version = subprocess.run([cppcheck, "--version"], capture_output=True, text=True, check=True).stdout
     addons = sorted(Path(os.path.realpath(cppcheck)).parents[1].glob("lib/*/cppcheck/addons/misra*.py"))
-    files = sorted(GENERATED_C.glob(check.pattern)) + sorted(GENERATED_C.glob("*.h"))
-    return background.digest(version, " ".join(command([Path(f.name) for f in files], Path("."), check.defines)),
-                             *addons, *files)  # fmt: skip
+    checked = sorted(GENERATED_C.glob(check.pattern))
+    argv = " ".join(command([Path(f.name) for f in checked], Path("."), check.defines))
+    return background.digest(version, argv, *addons, *checked, *sorted(GENERATED_C.glob("*.h")))
 
 
 def start_in_background() -> None:

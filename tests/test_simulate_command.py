@@ -122,13 +122,17 @@ def test_catalog_custom_refuses_an_unknown_option():
         catalog.custom("quat_x", ("wnd",))
 
 
-def test_an_out_that_is_a_file_is_refused_before_the_flight(tmp_path, capsys):
-    """Worded as generate words it, and before loading: a scenario that would take minutes is not flown."""
+def test_an_out_that_is_a_file_is_refused_before_the_flight(tmp_path, capsys, monkeypatch):
+    """Worded as generate words it, and before loading: the scenario is never loaded, let alone flown."""
+    from derive.sim import scenario
+
+    def no_loading(*args):
+        raise AssertionError("the scenario was loaded before --out was checked")
+
+    monkeypatch.setattr(scenario, "load_scenario", no_loading)
     blocker = tmp_path / "iamafile"
     blocker.write_text("x", encoding="utf-8")
-    started = time.perf_counter()
     assert main(["simulate", "battery_endurance", "--out", str(blocker)]) == 2
-    assert time.perf_counter() - started < 5.0
     assert _err(capsys.readouterr().err) == f"error: --out {blocker}: exists and is not a folder\n"
     under = blocker / "sub"
     assert main(["simulate", "tutorial_roll", "--out", str(under)]) == 2

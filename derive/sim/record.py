@@ -94,11 +94,11 @@ class Recorder:
         self._bucket_width = math.ceil(records / DIGEST_BUCKETS) if records > DIGEST_EXACT else 0
         self._open: tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
         names, index = csv_columns(state_names, input_names, output_names)
-        vehicle = self.vehicle
-        # the vehicle's columns in a row [x (n, nx), u (n, nu), y (n, ny)], flattened
-        starts = (vehicle * nx, n * nx + vehicle * nu, n * (nx + nu) + vehicle * ny)
-        self._csv_index = np.array([starts[0] + i if i < nx else starts[1] + i - nx if i < nx + nu
-                                    else starts[2] + i - nx - nu for i in index], dtype=np.intp)  # fmt: skip
+        # a row is [x (n, nx), u (n, nu), y (n, ny)] flattened: where the vehicle's [x, u, y] entries are
+        v = self.vehicle
+        own = np.concatenate([v * nx + np.arange(nx), n * nx + v * nu + np.arange(nu),
+                              n * (nx + nu) + v * ny + np.arange(ny)]).astype(np.intp)  # fmt: skip
+        self._csv_index = own[list(index)]
         if self.csv is not None:
             self.csv.write(csv_header(names))
 

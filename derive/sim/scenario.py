@@ -50,7 +50,6 @@ import numpy as np
 from derive import catalog
 from derive.airframes import Airframe, AirframeError, builtin_airframe, load_airframe, parse_entry
 from derive.model import Model
-from derive.options import OPTIONS
 from derive.params import OPTION_SECTIONS, PARAMS
 from derive.sim import control, references, sensors, wind
 from derive.sim.errors import ScenarioError
@@ -229,17 +228,12 @@ def _model(origin: str, data: Mapping) -> Model:
         raise ScenarioError(f"{origin}: model must be a model name (a string), got {shown(name)}")
     if not isinstance(chosen, list) or not all(isinstance(o, str) for o in chosen):
         raise ScenarioError(f"{origin}: options must be a list of option names, got {shown(chosen)}")
-    unknown = [o for o in chosen if o not in OPTIONS]
-    if unknown:
-        raise ScenarioError(
-            f"{origin}: options: unknown option {shown(unknown[0])}{did_you_mean(unknown[0], OPTIONS)}; "
-            f"the options are {', '.join(OPTIONS)}"
-        )
-    if chosen and name not in catalog.BASE_MODELS:
-        raise ScenarioError(
-            f"{origin}: options: apply to the base models {', '.join(catalog.BASE_MODELS)}, not {shown(name)}"
-            + (f" (a built-in model with its own options: {catalog.REAL_WORLD[name][1]})" if name in catalog.REAL_WORLD else "")
-        )
+    if chosen:
+        try:
+            catalog.check_options(name, chosen)
+        except ValueError as exc:
+            message = exc.args[0]
+            raise ScenarioError(f"{origin}: {message}" if message.startswith("options ") else f"{origin}: options: {message}") from None
     try:
         if chosen:
             return catalog.custom(name, tuple(chosen))
@@ -428,9 +422,10 @@ def parse_scenario(data: Mapping, origin: str, name: str, folder: Path = Path(".
         )
     reference = scenario.reference()
     unread = getattr(controller, "unread", None)
-    if reference is not None and unread is not None:
-        for axis, why in unread(tuple(tables["reference"])).items():
-            raise ScenarioError(f"{origin}: reference.{axis}: not read by the controller: {why}")
+    ignored = unread(tuple(tables["reference"])) if reference is not None and unread is not None else {}
+    if ignored:
+        axis, why = next(iter(ignored.items()))
+        raise ScenarioError(f"{origin}: reference.{axis}: not read by the controller: {why}")
     scenario.wind(), scenario.sensors()
     plant = _checked(origin, "limits", scenario.plant)
     _checked(origin, "controller", lambda: controller.reset(plant))
