@@ -501,9 +501,10 @@ def python_outputs(
     return outputs
 
 
-def build_fragments(models: list[Model]) -> list[render.Output]:
-    """A CMake include and a Makefile fragment listing the generated C sources."""
-    context = {"models": [m.name for m in models]}
+def build_fragments(units: list[str]) -> list[render.Output]:
+    """A CMake include and a Makefile fragment listing the generated C sources: ``<unit>.c`` and
+    ``<unit>_f32.c`` of every unit (each model, each of its controllers)."""
+    context = {"models": list(units)}
     return [
         render.render("generated/c/quadcopter_models.cmake", "c/sources.cmake.j2", "all models", context),
         render.render("generated/c/quadcopter_models.mk", "c/sources.mk.j2", "all models", context),

@@ -6,7 +6,8 @@ import multiprocessing
 import threading
 from concurrent.futures import ProcessPoolExecutor
 
-from derive import codegen, docs
+from derive import codegen, controllers, docs
+from derive.controllers import codegen as controller_codegen
 from derive.airframes import Airframe, builtin_airframe
 from derive.catalog import ALL_MODELS, build, default_airframe
 from derive.model import Model
@@ -46,11 +47,20 @@ def outputs_for(models: list[Model], airframe: Airframe | None = None, jobs: int
         document, per_model = _in_processes(work, jobs, equations)
     else:
         document, per_model = equations(), [_model_outputs(*w) for w in work]
-    return [document, *(o for outputs in per_model for o in outputs), *codegen.build_fragments(models)]
+    return [document, *(o for outputs in per_model for o in outputs), *codegen.build_fragments(_units(models))]
+
+
+def _units(models: list[Model]) -> list[str]:
+    """The C units the build fragments list: each model, then each of its controllers."""
+    return [m.name for m in models] + [f"{m.name}_{name}" for m in models for name in controllers.NAMES]
 
 
 def _model_outputs(model: Model, frame: Airframe) -> list[Output]:
-    return codegen.c_outputs(model, frame) + codegen.python_outputs(model, frame)
+    """The plant's C and Python, then each of its controllers' (:func:`derive.controllers.systems`)."""
+    outputs = codegen.c_outputs(model, frame) + codegen.python_outputs(model, frame)
+    for system in controllers.systems(model):
+        outputs += controller_codegen.c_outputs(system, f"{model.name}.h") + controller_codegen.python_outputs(system)
+    return outputs
 
 
 _WORK: list[tuple[Model, Airframe]] = []  # what the forked processes of _in_processes render

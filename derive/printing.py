@@ -259,6 +259,13 @@ class _CPrinter(C99CodePrinter):
         return self._print(sp.Float(int(expr)))
 
 
+#: Functions both Python modules have, by SymPy's name: their name in ``math`` and in ``numpy``.
+_PY_FUNCTIONS = {
+    "sin": ("sin", "sin"), "cos": ("cos", "cos"), "tan": ("tan", "tan"), "asin": ("asin", "arcsin"),
+    "atan2": ("atan2", "arctan2"), "floor": ("floor", "floor"),
+}  # fmt: skip
+
+
 class _PyPrinter(PythonCodePrinter):
     """Python printer for standalone code: ``math`` only, integer powers as products, ternaries."""
 
@@ -280,11 +287,28 @@ class _PyPrinter(PythonCodePrinter):
 
     def _print_Function(self, expr: sp.Function) -> str:
         name = type(expr).__name__
-        if name in ("sin", "cos", "tan"):
-            return f"{self._module}.{name}({self._print(expr.args[0])})"
+        if name in _PY_FUNCTIONS:
+            args = ", ".join(self._print(a) for a in expr.args)
+            return f"{self._module}.{_PY_FUNCTIONS[name][self._module == 'numpy']}({args})"
         return super()._print_Function(expr)
 
-    _print_sin = _print_cos = _print_tan = _print_Function
+    _print_sin = _print_cos = _print_tan = _print_asin = _print_atan2 = _print_floor = _print_Function
+
+    def _extremum(self, expr: sp.Basic, builtin: str, ufunc: str) -> str:
+        """``min``/``max`` of scalars; numpy's element-wise ``minimum``/``maximum``, pairwise, for arrays."""
+        args = [self._print(a) for a in expr.args]
+        if self._module != "numpy":
+            return f"{builtin}({', '.join(args)})"
+        text = args[0]
+        for a in args[1:]:
+            text = f"numpy.{ufunc}({text}, {a})"
+        return text
+
+    def _print_Min(self, expr: sp.Min) -> str:
+        return self._extremum(expr, "min", "minimum")
+
+    def _print_Max(self, expr: sp.Max) -> str:
+        return self._extremum(expr, "max", "maximum")
 
     def _print_Abs(self, expr: sp.Abs) -> str:
         return f"abs({self._print(expr.args[0])})"
@@ -349,10 +373,14 @@ def local_names(model: Model) -> dict[sp.Symbol, tuple[str, str, int]]:
     return names
 
 
+#: The arrays a body loads, in the order it loads them: a plant's x, u, p, U and a stage's sines
+#: and cosines (sc); a controller's (:mod:`derive.controllers`) memory z, inputs w and parameters k.
+_LOAD_ORDER = ("x", "u", "p", "U", "sc", "z", "w", "k")
+
+
 def load_order(load: tuple[str, str, int]) -> tuple[int, int]:
-    """The order a body loads its inputs in: x, then u, p, U and a stage's sines and cosines (sc),
-    each by index."""
-    return ("x", "u", "p", "U", "sc").index(load[1]), load[2]
+    """The order a body loads its inputs in (:data:`_LOAD_ORDER`), each array by index."""
+    return _LOAD_ORDER.index(load[1]), load[2]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,27 @@
+"""Controllers declared once as discrete-time systems in SymPy and generated like the plant.
+
+:mod:`~derive.controllers.system` holds the declaration (:class:`~derive.controllers.system.DiscreteSystem`),
+:mod:`~derive.controllers.blocks` the PID loop, the allocation, the ESC's speed-to-duty feed-forward,
+:mod:`~derive.controllers.cascade` the cascaded PID of any model, :mod:`~derive.controllers.gains` its
+gains and presets, and :mod:`~derive.controllers.codegen` the C and Python files printed from them.
+"""
+
+from __future__ import annotations
+
+from derive.controllers.cascade import cascaded_pid
+from derive.controllers.gains import DEFAULT_GAINS, parameters
+from derive.controllers.system import DiscreteSystem
+from derive.model import Model
+
+__all__ = ["NAMES", "systems"]
+
+#: The controllers every model gets, by name (the files ``<model>_<name>.c`` ...), in the order of :func:`systems`.
+NAMES = ("pid",)
+
+
+def systems(model: Model) -> tuple[DiscreteSystem, ...]:
+    """The controllers generated for ``model``: its cascaded PID, with the gains of
+    :data:`derive.controllers.gains.DEFAULT_GAINS` as defaults."""
+    out = (cascaded_pid(model, parameters(DEFAULT_GAINS)),)
+    assert tuple(s.name for s in out) == NAMES
+    return out
