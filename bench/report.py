@@ -371,6 +371,13 @@ def _simulation_context(results: dict) -> dict:
          f"{batch['steps_per_s']:,.0f} vehicle steps/s"),
         ("the compiled batch `f` alone, 1e5 states per call", "", f"{sim['f']['ns_per_state']:.1f} ns per state"),
     ]  # fmt: skip
+    if "scenario" in sim:
+        sc = sim["scenario"]
+        rows.insert(2, (
+            f"the `{sc['scenario']}` scenario, {sc['duration']:g} s at {sc['rate'] / 1000:g} kHz, step and pulse "
+            f"references (median of {len(sc['seconds'])}: " + ", ".join(f"{s:.3f}" for s in sc["seconds"]) + " s)",
+            f"{sc['median']:.3f} s", f"{sc['us_per_step']:.2f} us",
+        ))  # fmt: skip
     if "f_quat" in sim:
         rows.append(("the same for `quat_x_real` (no trigonometry)", "", f"{sim['f_quat']['ns_per_state']:.1f} ns per state"))
     rotorpy = sim["rotorpy"]

@@ -5,6 +5,10 @@
   1 kHz with noisy sensors (MPU-6000 gyroscope and accelerometer at 1 kHz, motion capture at
   100 Hz), from the Python API (:func:`derive.sim.run.simulate`), the library already built;
 * 1000 such vehicles in one batch (1e7 vehicle steps);
+* the companion tutorial's closed loop (the shipped scenario ``tutorial_closed_loop``: ``table6_x``
+  under the tutorial's PID at 1 kHz for 150 s, step and pulse references, no sensors), flown as
+  ``derive simulate`` flies a scenario (:meth:`derive.sim.scenario.Scenario.run`) but in-process and
+  with its records kept in memory: microseconds per control step;
 * the compiled batch ``f`` alone (ns per state, 1e5 states per call);
 * a long flight's CSV (``rigid_x`` open loop, 2000 s at 1 kHz, 100 Hz records) made
   two ways: the flight kept whole in memory and then written (``write_csv``, as before the CSV was
@@ -32,6 +36,7 @@ MODEL = "rigid_x_real"
 DURATION = 10.0
 RATE = 1000.0
 BATCH = 1000
+SCENARIO = "tutorial_closed_loop"
 SENSORS = {
     "gyro": {"preset": "mpu6000", "rate": 1000},
     "accel": {"preset": "mpu6000", "rate": 1000},
@@ -74,6 +79,26 @@ def closed_loop(n: int, repeats: int) -> dict:
         raise RuntimeError(f"bench: the benchmark flight did not reach Z = -2 m: {z[:4]}")
     steps = n * DURATION * RATE
     return {"n": n, "seconds": times, "median": statistics.median(times), "steps_per_s": steps / min(times)}
+
+
+def scenario_loop(repeats: int) -> dict:
+    """Seconds and microseconds per control step of the SCENARIO's flight (median and all repeats),
+    the library built and loaded by a first flight that is not timed."""
+    from derive.sim.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO)
+    sc.run(progress=False)
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        result = sc.run(progress=False)
+        times.append(time.perf_counter() - started)
+    if not result.reason.startswith("end of the flight"):
+        raise RuntimeError(f"bench: the scenario {SCENARIO} did not fly to its end: {result.reason}")
+    steps = round(sc.duration * sc.control_rate)
+    median = statistics.median(times)
+    return {"scenario": SCENARIO, "duration": sc.duration, "rate": sc.control_rate, "steps": steps,
+            "seconds": times, "median": median, "us_per_step": 1e6 * median / steps}  # fmt: skip
 
 
 def batch_f(name: str = MODEL, states: int = 100_000, repeats: int = 15) -> dict:
@@ -189,11 +214,14 @@ def benchmark(repeats: int = 5) -> dict:
     print(f"bench: simulation, one vehicle: {single['median']:.3f} s for 10 s at 1 kHz", flush=True)
     batch = closed_loop(BATCH, 1)
     print(f"bench: simulation, {BATCH} vehicles: {batch['median']:.2f} s", flush=True)
+    scenario = scenario_loop(repeats)
+    print(f"bench: simulation, the {scenario['scenario']} scenario: {scenario['us_per_step']:.2f} us per "
+          "control step", flush=True)  # fmt: skip
     stream = streaming(max(3, repeats))
     print(f"bench: a long flight's CSV: kept whole {stream['whole']['median']:.2f} s, "
           f"streamed {stream['streamed']['median']:.2f} s", flush=True)  # fmt: skip
     return {
-        "single": single, "batch": batch, "f": batch_f(), "f_quat": batch_f("quat_x_real"),
+        "single": single, "batch": batch, "scenario": scenario, "f": batch_f(), "f_quat": batch_f("quat_x_real"),
         "streaming": stream, "rotorpy": rotorpy(max(1, repeats // 2)),
     }  # fmt: skip
 

@@ -105,6 +105,108 @@ def test_waypoints_hold_and_interpolate():
     assert [linear(t) for t in (-1, 2.5, 10, 15, 25)] == pytest.approx([0, 0.25, 1, 0, -1])
 
 
+def _times_at_and_around(*breakpoints: float) -> list[float]:
+    """Each breakpoint, the floats just before and after it, and a grid from -5 s to 30 s."""
+    near = [b for t in breakpoints for b in (math.nextafter(t, -math.inf), t, math.nextafter(t, math.inf))]
+    return sorted({*near, *np.linspace(-5.0, 30.0, 701).tolist()})
+
+
+def _step(t: float) -> float:
+    """Step(time=2, value=-2, initial=-1): the initial value before its time, the value from it on."""
+    return -1.0 if t < 2.0 else -2.0
+
+
+def _ramp(t: float) -> float:
+    """Ramp(start=1, slope=0.5, initial=2, end=3): 2 until 1 s, 2 + 0.5 (t - 1) until 3 s, then 3."""
+    if t < 1.0:
+        return 2.0
+    return 2.0 + 0.5 * (t - 1.0) if t < 3.0 else 3.0
+
+
+def _pulses(t: float) -> float:
+    """Pulses [(3, 5, 0.2), (5, 6, 0.4), (9, 11, -0.2)], base 0.1: a plateau's value inside it."""
+    for start, end, value in ((3.0, 5.0, 0.2), (5.0, 6.0, 0.4), (9.0, 11.0, -0.2)):
+        if start <= t < end:
+            return value
+    return 0.1
+
+
+WAYPOINT_TIMES, WAYPOINT_VALUES = [0.0, 10.0, 12.5, 20.0], [0.0, 1.0, -0.3, -1.0]
+
+
+def _hold(t: float) -> float:
+    """Waypoints held: the value of the latest waypoint at or before t (the first one's before it)."""
+    before = [v for time, v in zip(WAYPOINT_TIMES, WAYPOINT_VALUES) if time <= t]
+    return before[-1] if before else WAYPOINT_VALUES[0]
+
+
+@pytest.mark.parametrize(
+    "signal, definition, exact",
+    [
+        (references.Step(time=2.0, value=-2.0, initial=-1.0), _step, True),
+        (references.Ramp(start=1.0, slope=0.5, initial=2.0, end=3.0), _ramp, False),
+        (references.Pulses([(3, 5, 0.2), (5, 6, 0.4), (9, 11, -0.2)], base=0.1), _pulses, True),
+        (references.Waypoints(WAYPOINT_TIMES, WAYPOINT_VALUES), _hold, True),
+        (references.Waypoints(WAYPOINT_TIMES, WAYPOINT_VALUES, interpolation="linear"),
+         lambda t: float(np.interp(t, WAYPOINT_TIMES, WAYPOINT_VALUES)), False),
+        (references.Constant(-1.5), lambda t: -1.5, True),
+    ],
+    ids=["step", "ramp", "pulses", "hold", "linear", "constant"],
+)  # fmt: skip
+def test_segment_tables_are_the_signals_definitions(signal, definition, exact):
+    """Each built-in signal's table (what the compiled loop evaluates) against the signal's
+    definition, at every breakpoint, just before and after it and on a grid: the held values
+    exactly, the ramp and the straight lines to 1e-15 (numpy.interp rounds in its own order); and
+    calling the signal is evaluating its table."""
+    table = signal.segments()
+    assert references.segments_of(signal) == table
+    times = _times_at_and_around(*table.times)
+    ours = [table.at(t) for t in times]
+    assert ours == [signal(t) for t in times]
+    expected = [definition(t) for t in times]
+    if exact:
+        assert ours == expected
+    else:
+        np.testing.assert_allclose(ours, expected, rtol=1e-15, atol=1e-15)
+
+
+def test_segment_tables_rows():
+    """The rows themselves: a constant has none; a step one; a ramp its slope from its start and 0
+    from its end (none when it ends where it starts); touching plateaus share the row where one ends
+    and the next starts; linear waypoints the slopes to the next waypoint."""
+    assert references.Constant(2.0).segments() == references.Segments(2.0)
+    assert references.Step(1.0, 3.0, -1.0).segments() == references.Segments(-1.0, (1.0,), (3.0,), (0.0,))
+    ramp = references.Ramp(start=1.0, slope=0.5, initial=2.0, end=3.0).segments()
+    assert ramp == references.Segments(2.0, (1.0, 3.0), (2.0, 3.0), (0.5, 0.0))
+    assert references.Ramp(1.0, -2.0).segments() == references.Segments(0.0, (1.0,), (0.0,), (-2.0,))
+    assert references.Ramp(1.0, 0.5, 2.0, end=1.0).segments() == references.Segments(2.0)
+    pulses = references.Pulses([(3, 5, 0.2), (5, 6, 0.4)], base=0.1).segments()
+    assert pulses == references.Segments(0.1, (3.0, 5.0, 6.0), (0.2, 0.4, 0.1), (0.0, 0.0, 0.0))
+    linear = references.Waypoints([0, 10, 20], [0, 1, -1], interpolation="linear").segments()
+    assert linear == references.Segments(0.0, (0.0, 10.0, 20.0), (0.0, 1.0, -1.0), (0.1, -0.2, 0.0))
+    with pytest.raises(ValueError, match="must increase strictly"):
+        references.Segments(0.0, (1.0, 1.0), (0.0, 1.0), (0.0, 0.0))
+    with pytest.raises(ValueError, match="2 times, 1 values and 2 slopes"):
+        references.Segments(0.0, (1.0, 2.0), (0.0,), (0.0, 0.0))
+
+
+def test_only_a_signal_that_evaluates_its_table_has_one():
+    """A callable of one's own, or a built-in signal's subclass with a call of its own, is no table
+    (the compiled loop calls it); a subclass that keeps the call keeps the table."""
+
+    class Wobble(references.Step):
+        def __call__(self, t: float) -> float:
+            return super().__call__(t) + 0.01 * math.sin(t)
+
+    class Named(references.Step):
+        pass
+
+    assert references.segments_of(lambda t: 1.0) is None
+    assert references.segments_of(Wobble(1.0, 2.0)) is None
+    assert references.segments_of(Named(1.0, 2.0)) == references.Step(1.0, 2.0).segments()
+    assert references.segments_of(3.0) is None
+
+
 def test_setpoints_from_a_toml_table():
     setpoints = references.from_config({
         "Z": {"type": "step", "time": 60, "value": -2, "initial": -1},

@@ -26,6 +26,7 @@ import math
 import os
 import subprocess
 import sys
+import tomllib
 import warnings
 from collections.abc import Callable
 from functools import cache
@@ -37,13 +38,14 @@ import pytest
 from derive import casadi_backend
 from derive.airframes import builtin_airframe
 from derive.catalog import build, default_airframe
-from derive.sim import control, fast, sensors, wind
+from derive.sim import control, fast, references, sensors, wind
 from derive.sim import plant as plant_module
 from derive.sim.control import LQR, CascadedPID, OpenLoop
 from derive.sim.plant import Plant
-from derive.sim.references import Pulses, Ramp, Setpoints, Step
+from derive.sim.references import Pulses, Ramp, Setpoints, Step, Waypoints
 from derive.sim.result import Result
 from derive.sim.run import simulate
+from derive.sim.scenario import scenario_path
 
 RATE = 500.0  # the controllers' rate: two plant steps of 1 ms per control step
 TOLERANCE = 1e-12
@@ -107,10 +109,11 @@ class Case:
     record_rate: float | None = None
     uses: frozenset = frozenset()
     blas: bool = False
+    label: str = ""
 
     @property
     def id(self) -> str:
-        return f"{self.model}-{self.controller}"
+        return f"{self.model}-{self.controller}" + (f"-{self.label}" if self.label else "")
 
 
 def _vehicle_reference(t: float) -> dict:
@@ -121,6 +124,18 @@ def _vehicle_reference(t: float) -> dict:
     return values
 
 
+def _sooner(entry: dict, factor: float) -> dict:
+    """A step or pulses entry of a [reference] table with its times divided by ``factor``."""
+    if "time" in entry:
+        return {**entry, "time": entry["time"] / factor}
+    return {**entry, "plateaus": [[start / factor, end / factor, v] for start, end, v in entry["plateaus"]]}
+
+
+def _per_vehicle_height(t: float) -> np.ndarray:
+    """A signal of one's own in a Setpoints: each vehicle's height setpoint, the second one sinking."""
+    return np.array([-1.0, -1.2 + 0.1 * t])
+
+
 _EULER = frozenset({"cos"})
 _POSITION = frozenset({"cos", "sin", "arctan2", "hypot"})
 _QUATERNION = frozenset({"cos", "arctan2", "arcsin"})
@@ -129,12 +144,30 @@ CLIMB = Setpoints({"Z": Step(0.3, -1.3, -1.0), "psi": Step(0.5, 0.2)})
 TUTORIAL = Setpoints({"Z": -1.2, "phi": Pulses([[0.2, 0.5, 0.05]]), "psi_rate": 0.2})
 MOVE = Setpoints({"X": Ramp(0.2, 0.5), "Y": -0.2, "Z": -1.5, "psi": 0.1})
 HOLD = Setpoints({"X": Step(0.3, 0.2), "Z": -1.2, "psi": 0.1})
+#: The tutorial scenario's references (steps and pulses) 50 times sooner: its 75 s in 1.5 s, every
+#: breakpoint at a control step.
+TUTORIAL_SCENARIO = references.from_config({
+    axis: _sooner(entry, 50.0)
+    for axis, entry in tomllib.loads(scenario_path("tutorial_closed_loop").read_text())["reference"].items()
+})  # fmt: skip
+#: A ramp that ends, straight lines between waypoints (one between control steps), held waypoints.
+PATHS = Setpoints({
+    "X": Ramp(0.1, 0.5, initial=0.2, end=0.6),
+    "Y": Waypoints([0.1, 0.4, 0.7011], [0.0, 0.3, -0.1], interpolation="linear"),
+    "Z": Waypoints([0.0, 0.5], [-1.0, -1.2]),
+    "psi": Step(0.3, 0.1),
+})  # fmt: skip
+#: Tables on some axes, a signal only Python can evaluate (per vehicle) on another.
+MIXED = Setpoints({"X": Ramp(0.2, 0.3), "Z": _per_vehicle_height, "psi": 0.1})
 CASES = [
     Case("table6_x", "pid", CLIMB, uses=_EULER),
     Case("table6_x", "pid_tutorial", TUTORIAL, uses=_EULER),
     Case("table6_x", "pid_position", MOVE, uses=_POSITION),
     Case("table6_x", "lqr", HOLD, uses=_LQR, blas=True),
     Case("table6_x", "open_loop"),
+    Case("table6_x", "pid_tutorial", TUTORIAL_SCENARIO, duration=1.5, uses=_EULER, label="scenario"),
+    Case("rigid_x_real", "pid_position", PATHS, uses=_POSITION, label="paths"),
+    Case("rigid_x_real", "pid_position", MIXED, uses=_POSITION, label="mixed"),
     Case("rigid_x_real", "pid", CLIMB, record_rate=100.0, uses=_EULER),
     Case("rigid_x_real", "pid_tutorial", TUTORIAL, uses=_EULER),
     Case("rigid_x_real", "pid_position", MOVE, uses=_POSITION),
@@ -497,6 +530,26 @@ def test_sensor_plan_draws_what_sample_draws():
         np.testing.assert_array_equal(planned.bias[name], reference.bias[name])
     with pytest.raises(ValueError, match="time went backwards"):
         planned.plan([0.1])
+
+
+def test_built_in_signals_go_as_tables_and_the_others_as_values():
+    """A Setpoints' built-in signals are handed over as their tables, concatenated axis after axis;
+    only the other axes (a signal of one's own, per vehicle) are evaluated in Python, block by block;
+    with none of them no array of values is made at all."""
+    times = np.arange(3) / RATE
+    tables = fast._reference_tables(MIXED)
+    x, z, psi = (fast.REFERENCE_AXES.index(axis) for axis in ("X", "Z", "psi"))
+    assert np.flatnonzero(tables["tabled"]).tolist() == [x, psi]
+    assert tables["rows"].tolist() == [0, 1, 1, 1, 1, 1, 1, 1]  # X's one row, psi a constant
+    assert tables["initial"][[x, psi]].tolist() == [0.0, 0.1]
+    assert [tables[name].tolist() for name in ("row_t", "row_v", "row_s")] == [[0.2], [0.0], [0.3]]
+    values, present = fast._reference_block(MIXED, times, 2, tables["tabled"])
+    np.testing.assert_array_equal(values[:, :, z], [_per_vehicle_height(t) for t in times])
+    assert not values[:, :, [x, psi]].any()
+    assert present.tolist() == [[a in (x, z, psi) for a in range(len(fast.REFERENCE_AXES))]] * 3
+    values, present = fast._reference_block(CLIMB, times, 2, fast._reference_tables(CLIMB)["tabled"])
+    assert values is None and present.any()
+    assert not fast._reference_tables(_vehicle_reference)["tabled"].any()  # not a Setpoints: called
 
 
 @pytest.mark.parametrize(

@@ -13,7 +13,11 @@ Python loop:
   rounds it;
 * the wind at every plant step (:meth:`derive.sim.wind.WindProfile.update_many`); the built-in
   profiles ignore the position, so they can be evaluated ahead;
-* the reference at every control step (:class:`~derive.sim.references.Setpoints` or any callable).
+* the reference at every control step, for the signals only Python can evaluate (a callable of
+  one's own, or a reference that is not a :class:`~derive.sim.references.Setpoints`). The built-in
+  signals of a Setpoints are handed over once, as their segment tables
+  (:func:`derive.sim.references.segments_of`), and the C evaluates them at ``t = step / rate`` with
+  the formula of :meth:`~derive.sim.references.Segments.at`, as the Python loop's call does.
 
 The C then does what the loop of :func:`simulate` does, in its order: readings from the outputs at
 the end of the previous interval, the controller, the command limits, motors off past a battery
@@ -133,8 +137,14 @@ FLIGHT = (
     ("const double *", "common", "constants every vehicle shares (LQR: K, V0)"),
     ("const double *", "own", "(n, OL_SIZE | CP_SIZE | LQ_SIZE) each vehicle's constants"),
     ("double *", "state", "(n, CPS_SIZE) the PID blocks' states (integral, derivative, ...)"),
-    ("const double *", "reference", "(steps, n, NREF) setpoints"),
+    ("const double *", "reference", "(steps, n, NREF) setpoints of the axes not tabled; NULL: none"),
     ("const unsigned char *", "referenced", "(steps, NREF) the reference has axis a at step k"),
+    ("const unsigned char *", "tabled", "(NREF,) axis a is a segment table, evaluated in C"),
+    ("const int *", "rows", "(NREF + 1,) axis a's table: rows rows[a] to rows[a + 1] - 1 of row_*"),
+    ("const double *", "initial", "(NREF,) a table's value before its first row"),
+    ("const double *", "row_t", "the tables' rows, axis after axis: the breakpoint times (s)"),
+    ("const double *", "row_v", "the values at the breakpoints"),
+    ("const double *", "row_s", "the slopes from the breakpoints on (per s)"),
     ("const double *", "v_cutoff", "(n,) battery cut-off voltages; NULL: no battery"),
     ("const double *", "t_cutoff", "(n,) time V_batt must stay below v_cutoff before the cut-off (s)"),
     ("int *", "below", "(n,) the check (control step + 1) since which V_batt < v_cutoff; -1: not below"),
@@ -422,23 +432,48 @@ def _write_back(controller: object, model: Model, state: np.ndarray) -> None:
 # -- one block's inputs ---------------------------------------------------------------------------------
 
 
-def _reference_block(reference: Callable | None, times: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Setpoints (K, n, axes) and which axes are set (K, axes), as ``reference(t)`` gives them."""
-    values = np.zeros((len(times), n, len(REFERENCE_AXES)))
+def _reference_tables(reference: Callable | None) -> dict[str, np.ndarray]:
+    """The segment tables of a Setpoints' built-in signals, as ``sim_fly`` reads them: which axes
+    are tabled, each axis's rows, its initial value and the rows concatenated axis after axis."""
+    tables: dict[int, references.Segments] = {}
+    if type(reference) is references.Setpoints:
+        for axis, signal in reference.signals.items():
+            table = references.segments_of(signal)
+            if table is not None:
+                tables[REFERENCE_AXES.index(axis)] = table
+    nref = len(REFERENCE_AXES)
+    counts = [len(tables[a].times) if a in tables else 0 for a in range(nref)]
+    out = {
+        "tabled": np.array([a in tables for a in range(nref)], dtype=bool),
+        "rows": np.concatenate([[0], np.cumsum(counts)]).astype(np.intc),
+        "initial": np.array([tables[a].initial if a in tables else 0.0 for a in range(nref)]),
+    }
+    for name, field in (("row_t", "times"), ("row_v", "values"), ("row_s", "slopes")):
+        out[name] = np.array([v for a in sorted(tables) for v in getattr(tables[a], field)], dtype=float)
+    return out
+
+
+def _reference_block(
+    reference: Callable | None, times: np.ndarray, n: int, tabled: np.ndarray
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Setpoints (K, n, axes) of the axes not ``tabled`` (None when there are none) and which axes
+    are set (K, axes), as ``reference(t)`` gives them."""
     present = np.zeros((len(times), len(REFERENCE_AXES)), dtype=bool)
     if not reference:  # the Python loop's test: no reference, or an empty one
+        return None, present
+    if type(reference) is references.Setpoints:  # one signal per axis: a table needs no calls
+        axes = {REFERENCE_AXES.index(axis): signal for axis, signal in reference.signals.items()}
+        present[:, list(axes)] = True
+        called = {a: signal for a, signal in axes.items() if not tabled[a]}
+        if not called:
+            return None, present
+        values = np.zeros((len(times), n, len(REFERENCE_AXES)))
+        for a, signal in called.items():
+            values[:, :, a] = [
+                np.broadcast_to(np.asarray(signal(t), dtype=float), (n,)) for t in times.tolist()
+            ]
         return values, present
-    if type(reference) is references.Setpoints:  # one signal per axis: a constant needs no calls
-        for axis, signal in reference.signals.items():
-            a = REFERENCE_AXES.index(axis)
-            present[:, a] = True
-            if type(signal) is references.Constant:
-                values[:, :, a] = signal.value
-            else:
-                values[:, :, a] = [
-                    np.broadcast_to(np.asarray(signal(t), dtype=float), (n,)) for t in times.tolist()
-                ]
-        return values, present
+    values = np.zeros((len(times), n, len(REFERENCE_AXES)))
     for k, t in enumerate(times.tolist()):
         for axis, value in reference(t).items():
             if axis in REFERENCE_AXES:
@@ -514,9 +549,10 @@ def fly(
         else (np.ascontiguousarray(a, dtype=np.float64) for a in (cutoff.v_cutoff, cutoff.t_cutoff))
     )  # fmt: skip
     covered = None if sensors is None else sensors.covered
+    tables = _reference_tables(reference)
     arrays = {"x": x, "u": u, "p": plant.params, "y_true": y_true, "y": y, "low": low, "high": high,
               "common": common, "own": own, "state": state, "stopped": stopped, "ended": ended,
-              "below": below, "x_rec": x_rec, "u_rec": u_rec, "y_rec": y_rec}  # fmt: skip
+              "below": below, "x_rec": x_rec, "u_rec": u_rec, "y_rec": y_rec, **tables}  # fmt: skip
     flight = _Flight(
         n=n, substeps=substeps, record_every=record_every, flags=plant.flags, dt=dt, rate=rate,
         controller=kind, mode=mode, covered=_pointer(covered), v_cutoff=_pointer(v_cutoff),
@@ -542,8 +578,8 @@ def fly(
                 wind.update_many((times[:, None] + np.arange(substeps) * dt).ravel(), x[:, :3])
             )
             flight.wind = winds.ctypes.data
-        values, present = _reference_block(reference, times, n)
-        flight.reference, flight.referenced = values.ctypes.data, present.ctypes.data
+        values, present = _reference_block(reference, times, n, tables["tabled"])
+        flight.reference, flight.referenced = _pointer(values), present.ctypes.data
         first = -(-k0 // record_every)  # the block's first record
         flight.k0, flight.steps, flight.record0 = k0, steps, first
         done = sim_fly(ctypes.byref(flight))

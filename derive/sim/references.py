@@ -17,6 +17,12 @@ names its ``type`` and that type's keys::
 
 :func:`from_config` turns that table into :class:`Setpoints`; a mistake raises ``ValueError`` naming
 the entry, the key and the problem.
+
+Every built-in signal is piecewise linear in t, and is declared once, as its table of
+:class:`Segments` (:meth:`Piecewise.segments`): calling the signal evaluates that table
+(:meth:`Segments.at`), and the compiled closed loop (:mod:`derive.sim.fast`) evaluates the same
+table with the same formula in C, so the two compute the same numbers. A signal of one's own (any
+callable) is called by the loop at every control step.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,13 +41,16 @@ __all__ = [
     "AXES",
     "SIGNAL_TYPES",
     "Constant",
+    "Piecewise",
     "Pulses",
     "Ramp",
+    "Segments",
     "Setpoints",
     "Signal",
     "Step",
     "Waypoints",
     "from_config",
+    "segments_of",
 ]
 
 #: The axes a reference may set: position (m, NED), ZYX Euler angles (rad), yaw rate (rad/s).
@@ -64,35 +74,95 @@ def _finite(where: str, value: object) -> float:
     return float(value)
 
 
-class Constant:
+@dataclass(frozen=True)
+class Segments:
+    """A piecewise linear signal: ``initial`` before ``times[0]``, and for
+    ``times[k] <= t < times[k + 1]`` (the last row: from ``times[-1]`` on)
+    ``values[k] + slopes[k] * (t - times[k])``.
+
+    ``initial`` is the value of a constant segment from -inf, kept apart from the rows so that no
+    row starts at -inf (whose ``t - times[k]`` would be infinite). ``times`` increase strictly; no
+    rows at all is a constant. The formula, in this order of operations, is the one
+    ``templates/c/sim_control.c.j2`` evaluates.
+    """
+
+    initial: float
+    times: tuple[float, ...] = ()
+    values: tuple[float, ...] = ()
+    slopes: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not len(self.times) == len(self.values) == len(self.slopes):
+            raise ValueError(
+                f"Segments: {len(self.times)} times, {len(self.values)} values and {len(self.slopes)} slopes"
+            )
+        if any(b <= a for a, b in zip(self.times, self.times[1:])):
+            raise ValueError(f"Segments: the times must increase strictly, got {self.times}")
+
+    def at(self, t: float) -> float:
+        """The signal at a finite ``t`` (s): the row of the latest breakpoint at or before ``t``."""
+        k = bisect.bisect_right(self.times, t) - 1
+        if k < 0:
+            return self.initial
+        return self.values[k] + self.slopes[k] * (t - self.times[k])
+
+
+class Piecewise:
+    """A built-in signal: :meth:`segments` declares it, and calling it evaluates that table.
+
+    The table is made once, when the signal is constructed (the signals are values, not changed
+    afterwards), so a call costs a binary search and one segment's formula.
+    """
+
+    _table: Segments
+
+    def segments(self) -> Segments:
+        """The signal as a table of linear segments (see :class:`Segments`)."""
+        raise NotImplementedError
+
+    def __call__(self, t: float) -> float:
+        return self._table.at(t)
+
+
+def segments_of(signal: object) -> Segments | None:
+    """The table a signal's value is, or None when it is not one of the :class:`Piecewise` signals
+    whose call evaluates their table (any other callable: only calling it tells its value)."""
+    if isinstance(signal, Piecewise) and type(signal).__call__ is Piecewise.__call__:
+        return signal._table
+    return None
+
+
+class Constant(Piecewise):
     """``value`` at every time."""
 
     def __init__(self, value: float) -> None:
         self.value = _finite("Constant: value", value)
+        self._table = self.segments()
 
-    def __call__(self, t: float) -> float:
-        return self.value
+    def segments(self) -> Segments:
+        return Segments(self.value)
 
     def __repr__(self) -> str:
         return f"Constant({self.value!r})"
 
 
-class Step:
+class Step(Piecewise):
     """``initial`` before ``time`` (s), ``value`` from ``time`` on."""
 
     def __init__(self, time: float, value: float, initial: float = 0.0) -> None:
         self.time = _finite("Step: time", time)
         self.value = _finite("Step: value", value)
         self.initial = _finite("Step: initial", initial)
+        self._table = self.segments()
 
-    def __call__(self, t: float) -> float:
-        return self.value if t >= self.time else self.initial
+    def segments(self) -> Segments:
+        return Segments(self.initial, (self.time,), (self.value,), (0.0,))
 
     def __repr__(self) -> str:
         return f"Step(time={self.time!r}, value={self.value!r}, initial={self.initial!r})"
 
 
-class Pulses:
+class Pulses(Piecewise):
     """Plateaus ``(start, end, value)``: ``value`` for ``start <= t < end``, ``base`` elsewhere.
 
     The roll and pitch test inputs of the seed paper's companion Simulink tutorial (N. Ferry,
@@ -120,18 +190,28 @@ class Pulses:
             checked.append((start, end, value))
         self.plateaus = tuple(checked)
         self.base = _finite("Pulses: base", base)
+        self._table = self.segments()
 
-    def __call__(self, t: float) -> float:
+    def segments(self) -> Segments:
+        """A row at each plateau's start (its value) and end (``base``); a plateau that starts where
+        the previous one ends replaces that end's row, so the times increase strictly."""
+        times: list[float] = []
+        values: list[float] = []
         for start, end, value in self.plateaus:
-            if start <= t < end:
-                return value
-        return self.base
+            if times and times[-1] == start:
+                values[-1] = value
+            else:
+                times.append(start)
+                values.append(value)
+            times.append(end)
+            values.append(self.base)
+        return Segments(self.base, tuple(times), tuple(values), (0.0,) * len(times))
 
     def __repr__(self) -> str:
         return f"Pulses({[list(p) for p in self.plateaus]!r}, base={self.base!r})"
 
 
-class Ramp:
+class Ramp(Piecewise):
     """``initial`` until ``start`` (s), then changing by ``slope`` per second, held from ``end`` on."""
 
     def __init__(self, start: float, slope: float, initial: float = 0.0, end: float | None = None) -> None:
@@ -141,16 +221,23 @@ class Ramp:
         self.end = None if end is None else _finite("Ramp: end", end)
         if self.end is not None and self.end < self.start:
             raise ValueError(f"Ramp: end {self.end:g} s is before start {self.start:g} s")
+        self._table = self.segments()
 
-    def __call__(self, t: float) -> float:
-        t = t if self.end is None else min(t, self.end)
-        return self.initial + self.slope * max(t - self.start, 0.0)
+    def segments(self) -> Segments:
+        """The ramp from ``start``, and from ``end`` on the value it reached (a ramp that ends where it
+        starts is ``initial`` throughout)."""
+        if self.end == self.start:
+            return Segments(self.initial)
+        if self.end is None:
+            return Segments(self.initial, (self.start,), (self.initial,), (self.slope,))
+        reached = self.initial + self.slope * (self.end - self.start)
+        return Segments(self.initial, (self.start, self.end), (self.initial, reached), (self.slope, 0.0))
 
     def __repr__(self) -> str:
         return f"Ramp(start={self.start!r}, slope={self.slope!r}, initial={self.initial!r}, end={self.end!r})"
 
 
-class Waypoints:
+class Waypoints(Piecewise):
     """Values at strictly increasing ``times`` (s), held or linearly interpolated between them.
 
     ``interpolation = "hold"``: the value of the latest waypoint at or before ``t`` (a staircase);
@@ -181,11 +268,16 @@ class Waypoints:
                     f"follows times[{k - 1}] = {self.times[k - 1]:g}"
                 )
         self.interpolation = interpolation
+        self._table = self.segments()
 
-    def __call__(self, t: float) -> float:
+    def segments(self) -> Segments:
+        """A row per waypoint, before the first one its value; ``"linear"``: each row's slope the
+        straight line's to the next waypoint (the last row's 0)."""
+        slopes = [0.0] * len(self.times)
         if self.interpolation == "linear":
-            return float(np.interp(t, self.times, self.values))
-        return self.values[max(bisect.bisect_right(self.times, t) - 1, 0)]
+            for k in range(len(self.times) - 1):
+                slopes[k] = (self.values[k + 1] - self.values[k]) / (self.times[k + 1] - self.times[k])
+        return Segments(self.values[0], self.times, self.values, tuple(slopes))
 
     def __repr__(self) -> str:
         return f"Waypoints({list(self.times)!r}, {list(self.values)!r}, interpolation={self.interpolation!r})"
