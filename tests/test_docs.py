@@ -499,7 +499,7 @@ def test_scenario_reference_has_every_key_the_loader_accepts():
 
 def test_layout_lists_the_tree():
     """README's layout against the repository, both ways: the top-level folders, every module and folder
-    of derive/ and derive/sim/, every folder of templates/; each entry with a description."""
+    of derive/, derive/sim/ and derive/controllers/, every folder of templates/; each entry with a description."""
     (block,) = _of_kind("layout")
     listed: dict[str, str] = {}
     parents: list[str] = []
@@ -525,6 +525,7 @@ def test_layout_lists_the_tree():
         f"{p.name}/" for p in ROOT.iterdir()
         if p.is_dir() and not p.name.startswith(".") and p.name not in ignored and not p.name.endswith(".egg-info")
     }  # fmt: skip
-    actual |= children("derive/", True) | children("derive/sim/", True) | children("templates/", False)
+    actual |= children("derive/", True) | children("derive/sim/", True) | children("derive/controllers/", True)
+    actual |= children("templates/", False)
     missing, stale = sorted(actual - set(listed)), sorted(set(listed) - actual)
     assert not missing and not stale, f"layout: missing {missing}, not in the tree {stale}"

@@ -1,8 +1,9 @@
 """MISRA C:2012 of the generated C, checked with cppcheck's MISRA addon (Debian package cppcheck).
 
-Every generated C file (double and float, every model) may show findings only of the rules in
-:data:`DEVIATIONS`, each an advisory rule with the reason it is not met (docs/embedded.md lists the same); the
-float files also in their size configuration (:data:`SIZE`). The
+Every generated plant C file (double and float, every model) and the controller C of
+:data:`CONTROLLER_MODELS` may show findings only of the rules in :data:`DEVIATIONS`, each an
+advisory rule with the reason it is not met (docs/embedded.md lists the same); the plants' float
+files also in their size configuration (:data:`SIZE`). The
 checks over all files take several minutes of CPU (cppcheck 2.10's symbol database and value flow on
 the long generated functions), so they start in the background when the suite is collected (conftest.py,
 tests/background.py) and these tests collect them. A seeded violation shows the check finds what it
@@ -22,6 +23,8 @@ from typing import NamedTuple
 import background
 from conftest import GENERATED_C, ROOT, require_tool
 
+from derive import controllers
+
 #: Advisory rules the generated C does not follow, with the reason. Required and mandatory rules: none.
 DEVIATIONS = {
     "12.1": "advisory: the printed expressions rely on C's precedence of * over + and - "
@@ -38,12 +41,39 @@ FINDING = re.compile(
 NAME = "misra"
 
 
+#: The models whose generated controller C (``<model>_pid.c``, ``_f32.c``) is checked: one of each
+#: kind of input the cascaded PID's expressions take (Euler angles and Euler rates, a quaternion, a
+#: gyroscope, the DC-motor model's battery voltage, rotor speeds and duty cycles), from one template.
+#: Every controller file would add about 8 s of CPU each (its long conditional expressions).
+CONTROLLER_MODELS = ("table6_plus", "quat_x", "rigid_x_real", "quat_x_dc")
+_CONTROLLER_SUFFIXES = tuple(f"_{name}" for name in controllers.NAMES)
+
+
+def _controller_of(path: Path) -> str | None:
+    """The model of a generated controller file (``quat_x_pid_f32.c`` -> ``quat_x``), None for a plant's."""
+    stem = path.stem.removesuffix("_f32")
+    for suffix in _CONTROLLER_SUFFIXES:
+        if stem.endswith(suffix):
+            return stem.removesuffix(suffix)
+    return None
+
+
 class Check(NamedTuple):
     """One background check: its name, the files of generated/c it covers, the macros it defines."""
 
     name: str
     pattern: str
     defines: tuple[str, ...] = ()
+    controllers: tuple[str, ...] = CONTROLLER_MODELS  # whose controller files among the pattern's
+
+    def files(self, folder: Path) -> list[Path]:
+        """The pattern's plant files, and the controller files of :attr:`controllers`."""
+        chosen = []
+        for path in sorted(folder.glob(self.pattern)):
+            model = _controller_of(path)
+            if model is None or model in self.controllers:
+                chosen.append(path)
+        return chosen
 
 
 #: Every file in its default configuration, and the float C's size configuration: gcc and clang
@@ -51,7 +81,7 @@ class Check(NamedTuple):
 #: the Jacobians' zeros, rk4 calling f four times); the double C has no such branch. The second is
 #: about 120 s of CPU over the 12 float files.
 DEFAULT = Check(NAME, "*.c")
-SIZE = Check("misra-size", "*_f32.c", ("-D__OPTIMIZE_SIZE__",))
+SIZE = Check("misra-size", "*_f32.c", ("-D__OPTIMIZE_SIZE__",), ())  # the controllers have no size branch
 
 
 def command(files: list[Path], include: Path, defines: tuple[str, ...] = ()) -> list[str]:
@@ -70,7 +100,7 @@ def _prepare(check: Check) -> tuple[list[str], Path]:
     generated/c (in the session's background folder, removed with it), never the folder itself."""
     copy = background.work_dir(check.name) / "c"
     shutil.copytree(GENERATED_C, copy)
-    return command(sorted(copy.glob(check.pattern)), copy, check.defines), copy
+    return command(check.files(copy), copy, check.defines), copy
 
 
 def _key(check: Check) -> str:
@@ -79,7 +109,7 @@ def _key(check: Check) -> str:
     cppcheck = shutil.which("cppcheck") or "cppcheck"
     version = subprocess.run([cppcheck, "--version"], capture_output=True, text=True, check=True).stdout
     addons = sorted(Path(os.path.realpath(cppcheck)).parents[1].glob("lib/*/cppcheck/addons/misra*.py"))
-    checked = sorted(GENERATED_C.glob(check.pattern))
+    checked = check.files(GENERATED_C)
     argv = " ".join(command([Path(f.name) for f in checked], Path("."), check.defines))
     return background.digest(version, argv, *addons, *checked, *sorted(GENERATED_C.glob("*.h")))
 
@@ -117,14 +147,14 @@ def _assert_only_deviations(check: Check) -> None:
     assert status == 0, output
     found = findings(output)
     checked = {Path(f).name for f, _, _ in found}
-    missing = {p.name for p in GENERATED_C.glob(check.pattern)} - checked
+    missing = {p.name for p in check.files(GENERATED_C)} - checked
     assert not missing, f"files with no finding at all (each has 12.1 findings): not checked? {sorted(missing)}"
     others = [f for f in found if f[2] not in DEVIATIONS]
     assert not others, f"{len(others)} findings of rules that are not deviations, e.g. {others[:5]}"
     unparsed = [ln for ln in output.splitlines() if "misra" in ln and not FINDING.match(ln)]
     assert not unparsed, unparsed[:5]
     sized = "-D__OPTIMIZE_SIZE__" in check.defines
-    for path in sorted(GENERATED_C.glob("*_f32.c")):
+    for path in sorted(p for p in GENERATED_C.glob("*_f32.c") if _controller_of(p) is None):
         branches = _size_branches(path)
         assert branches, f"{path.name} has no size branch"
         inside = [line for f, line, _ in found if Path(f).name == path.name and any(line in b for b in branches)]
