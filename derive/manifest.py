@@ -7,9 +7,9 @@ import threading
 from concurrent.futures import ProcessPoolExecutor
 
 from derive import codegen, controllers, docs
-from derive.controllers import codegen as controller_codegen
 from derive.airframes import Airframe, builtin_airframe
 from derive.catalog import ALL_MODELS, build, default_airframe
+from derive.controllers import codegen as controller_codegen
 from derive.model import Model
 from derive.render import Output
 
