@@ -52,7 +52,7 @@ def outputs_for(models: list[Model], airframe: Airframe | None = None, jobs: int
 
 def _units(models: list[Model]) -> list[str]:
     """The C units the build fragments list: each model, then each of its controllers."""
-    return [m.name for m in models] + [f"{m.name}_{name}" for m in models for name in controllers.NAMES]
+    return [m.name for m in models] + [s.prefix for m in models for s in controllers.systems(m)]
 
 
 def _model_outputs(model: Model, frame: Airframe) -> list[Output]:

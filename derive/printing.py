@@ -8,6 +8,7 @@ subexpressions and outputs of that function, computed once and printed for every
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
@@ -200,9 +201,12 @@ def _power_as_product(printer, base: sp.Expr, exp: int, one: str) -> str:
 
 
 def _numeric_constants_as_floats(expr: sp.Expr) -> sp.Expr:
-    """Irrational constants (sqrt(2), pi) as 17-digit floats, so every printer emits a plain literal."""
+    """Irrational constants (sqrt(2), pi) as the nearest double, so every printer emits a plain
+    literal of the same number: C's 17 digits and Python's shortest repr both read back as exactly
+    that double. (A 17-digit decimal of the constant itself can read back as the double next to
+    it: sqrt(2)'s, 1.4142135623730950, is read as 1.4142135623730949.)"""
     atoms = [a for a in expr.atoms(sp.Pow, sp.NumberSymbol) if a.is_number and not a.is_Rational]
-    return expr.xreplace({a: sp.Float(a.evalf(30), 17) for a in atoms}) if atoms else expr
+    return expr.xreplace({a: sp.Float(float(a.evalf(30)), 17) for a in atoms}) if atoms else expr
 
 
 def _comparisons(condition: sp.Basic) -> list[sp.Basic]:
@@ -230,6 +234,7 @@ class _CPrinter(C99CodePrinter):
         settings = {"type_aliases": {real: float32}} if precision == "float" else {}
         super().__init__(settings)
         self._names = names
+        self._precision = precision
 
     def _print_Symbol(self, expr: sp.Symbol) -> str:
         return self._names.get(expr, expr.name)
@@ -251,6 +256,15 @@ class _CPrinter(C99CodePrinter):
 
     def _branch(self, e: sp.Expr) -> str:
         return self._print(sp.Float(e) if e.is_Number else e)
+
+    def _print_Float(self, expr: sp.Float) -> str:
+        # In double, the shortest literal that reads back as the double nearest the number (Python's
+        # repr: 0.1, 1e-06, 1.4142135623730951), the double the Python printer writes too; SymPy's 17
+        # digits of a Float held to more bits than a double can read back as the double next to it.
+        value = float(expr)
+        if self._precision == "double" and math.isfinite(value):
+            return repr(value)
+        return super()._print_Float(expr)
 
     def _print_Integer(self, expr: sp.Integer) -> str:
         # A floating literal (2.0, 2.0F), never an integer one: every number in f, h and their

@@ -20,8 +20,11 @@ import sympy as sp
 from derive import casadi_backend, rotors
 from derive.airframes import builtin_airframe
 from derive.catalog import ALL_MODELS, build, default_airframe
+from derive.controllers import blocks
+from derive.controllers.system import DiscreteSystem, Part
+from derive.model import Quantity, symbol
 from derive.sim import control, references
-from derive.sim.control import PID, CascadedPID, Loop, SpeedToDuty
+from derive.sim.control import CascadedPID, Loop
 from derive.sim.plant import Plant
 from derive.sim.run import euler_from_quaternion
 
@@ -255,6 +258,56 @@ def test_bad_reference_tables_are_rejected_naming_key_and_problem(cfg, message):
 # -- the PID block ----------------------------------------------------------------------------------
 
 
+class DeclaredPID:
+    """The PID loop of derive.controllers.blocks (its declaration, evaluated by lambdify, per vehicle)
+    behind the interface these tests were written for: ``update(setpoint, measurement, rate=None)``."""
+
+    def __init__(self, kp=0.0, ki=0.0, kd=0.0, *, dt, n=1, limits=(-math.inf, math.inf), integral_limit=math.inf,
+                 derivative_filter=0.0):  # fmt: skip
+        self.gains = {"kp": kp, "ki": ki, "kd": kd, "integral_limit": integral_limit, "derivative_filter": derivative_filter}
+        self.dt, self.n, self.limits = dt, n, limits
+        self._steps, self.z = {}, None
+
+    def _step(self, measured: bool):
+        if measured not in self._steps:
+            r, y, rate, dt, low, high = (symbol(n) for n in ("r", "y", "rate", "dt", "low", "high"))
+            block = blocks.pid("loop", r - y, rate if measured else None, y, dt, ("1", "1"), low=low, high=high)
+            inputs = [Quantity(n, "1", n) for n in ("r", "y", "rate")]
+            top = Part(inputs=tuple(inputs), params=tuple(Quantity(n, "1", n) for n in ("dt", "low", "high")),
+                       defaults=(0.0, 0.0, 0.0))  # fmt: skip
+            part = top + block
+            system = DiscreteSystem("pid", "test", "one PID loop", part.states, part.initial, part.inputs, part.params,
+                                    part.defaults, (), (Quantity("u", "1", "u"),), sp.ImmutableMatrix(part.updates),
+                                    sp.ImmutableMatrix([block.results["loop"]]), part.definitions)  # fmt: skip
+            self._steps[measured] = (system, system.lambdified())
+        return self._steps[measured]
+
+    def update(self, setpoint, measurement, rate=None) -> np.ndarray:
+        system, step = self._step(rate is not None)
+        if self.z is None:
+            self.z = [list(system.initial) for _ in range(self.n)]
+        out = []
+        for i in range(self.n):
+            at = lambda v, i=i: float(np.broadcast_to(np.asarray(v, dtype=float), (self.n,))[i])
+            values = {"dt": self.dt, "low": at(self.limits[0]), "high": at(self.limits[1]), "limit": math.inf}
+            values |= {name: at(v) for name, v in self.gains.items()}
+            k = [values[name.removesuffix("_loop")] for name in system.names("k")]
+            self.z[i], (u,) = step(self.z[i], [at(setpoint), at(measurement), 0.0 if rate is None else at(rate)], k, [])
+            out.append(u)
+        self._system = system
+        return np.array(out)
+
+    @property
+    def integral(self) -> np.ndarray:
+        return np.array([z[self._system.index("z", "I_loop")] for z in self.z])
+
+    def reset(self):
+        self.z = None
+
+
+PID = DeclaredPID
+
+
 def test_pid_setpoint_step_gives_no_derivative_kick():
     """At a setpoint step the output jumps by kp * step (+ one sample of integral), not kd / dt."""
     kp, ki, kd, dt = 2.0, 0.5, 0.3, 0.01
@@ -329,6 +382,16 @@ def test_cascaded_pid_at_hover_commands_the_hover_speeds(name):
     assert command == pytest.approx(np.full((1, 4), hover_speed(name)), rel=1e-12)
 
 
+def allocated_speeds(model, U, p) -> np.ndarray:
+    """Rotor speeds of the generated controllers' allocation (derive.controllers.blocks.allocation,
+    unsaturated: no top speed) for generalized inputs U at parameters p."""
+    part, squares = blocks.allocation(model, [sp.Float(v) for v in U], sp.Float(0), sp.oo, sp.true, Part())
+    values = dict(zip(model.p, p))
+    for s, e in part.definitions:
+        values[s] = e.xreplace(values)
+    return np.sqrt([float(q.xreplace(values)) for q in squares])
+
+
 @pytest.mark.parametrize("name", ["rigid_x", "rigid_plus", "quat_x_real"])
 @pytest.mark.parametrize("axis, side", [(1, ("y", -1)), (2, ("x", +1))])
 def test_roll_and_pitch_torque_demands_speed_up_the_rotors_the_layout_dictates(name, axis, side):
@@ -336,13 +399,10 @@ def test_roll_and_pitch_torque_demands_speed_up_the_rotors_the_layout_dictates(n
     (body -y), a positive pitch torque (nose up) the front ones (+x); which rotor is where comes from
     the geometry of derive.rotors, the sign each rotor gets from the model's mixer matrix."""
     model = build(name)
-    plant = plant_of(name)
-    pid = CascadedPID(rate=RATE)
-    pid.reset(plant)
-    U = np.array([[value(name, "m") * value(name, "g"), 0.0, 0.0, 0.0]])
-    hover = pid.rotor_speeds(U)[0]
-    U[0, axis] = 0.2  # N: torque / l
-    changed = pid.rotor_speeds(U)[0]
+    U = [value(name, "m") * value(name, "g"), 0.0, 0.0, 0.0]
+    hover = allocated_speeds(model, U, params_of(name))
+    U[axis] = 0.2  # N: torque / l
+    changed = allocated_speeds(model, U, params_of(name))
     mixer = np.asarray(model.mixer_matrix.xreplace(dict(zip(model.p, params_of(name)))), dtype=float)
     positions = [r.position(sp.Integer(1)) for r in rotors.layout(model.layout).rotors()]
     coordinate = [float(p["xy".index(side[0])]) for p in positions]
@@ -378,9 +438,10 @@ def test_position_loop_tilts_towards_the_target():
     pid.reset(plant_of(name))
     signals = signals_at(name, x0, u0)
 
-    def setpoints(reference):
-        pid.reset(plant_of(name))  # no integral carried over from the previous target
-        return pid._attitude_setpoints(signals, reference, signals["psi"])
+    def setpoints(reference):  # the generated controller's intermediates at its first sample
+        w = control.controller_inputs(pid.system, signals, reference, pid.k.shape[0])[:, 0]
+        values = pid.system.intermediate_values(pid.z[0], w, pid.k[0], params_of(name))
+        return [values["phi_setpoint"]], [values["theta_setpoint"]]
 
     phi, theta = setpoints({"X": 1.0, "Y": 0.0})
     assert theta[0] < 0 and phi[0] == pytest.approx(0.0, abs=1e-15)
@@ -407,28 +468,6 @@ def test_cascaded_pid_is_vectorized_over_vehicles():
 # -- the DC motors ---------------------------------------------------------------------------------
 
 
-def test_speed_to_duty_inverts_the_dc_motor_steady_state():
-    """At the duty the adapter returns, the model's rotor rows of f vanish at the wanted speeds.
-    The battery voltage depends on the duty (the current it supplies), so the duty and the model's
-    V_batt are iterated to a fixed point, as a controller reading V_batt each sample does."""
-    name = "quat_x_dc"
-    model = build(name)
-    p = params_of(name)
-    adapter = SpeedToDuty(*(value(name, k) for k in SpeedToDuty.PARAMETERS))
-    speeds = np.array([2300.0, 2500.0, 2450.0, 2600.0])
-    x = np.zeros(model.nx)
-    x[model.index("qw")], x[model.index("soc")] = 1.0, 0.8
-    rotor = model.indices("Omega1", "Omega2", "Omega3", "Omega4")
-    x[rotor] = speeds
-    h = casadi_backend.functions(model, compiled=False)["h"]
-    u = np.zeros(model.nu)
-    for _ in range(200):  # the map's slope is about 0.6 at these speeds: 0.6^200 is far below rounding
-        voltage = float(np.asarray(h(x, u, p).full()).ravel()[model.output_names.index("V_batt")])
-        u[:4] = adapter(speeds[None, :], np.array([voltage]))[0]
-    assert np.all((0 < u[:4]) & (u[:4] < 1))
-    assert f_of(name, x, u)[rotor] == pytest.approx(np.zeros(4), abs=1e-9)
-
-
 def test_cascaded_pid_on_the_dc_model_commands_the_hover_duty():
     name = "quat_x_dc"
     model = build(name)
@@ -439,17 +478,24 @@ def test_cascaded_pid_on_the_dc_model_commands_the_hover_duty():
     assert command == pytest.approx(u0[None, :4], rel=1e-9)
 
 
-def test_speed_to_duty_current_limit_bounds_a_stalled_motor():
-    """At standstill the motor current is D V / R_m: the limit caps the duty at R_m i_max / V."""
+def test_esc_current_limit_bounds_a_stalled_motor():
+    """At standstill the motor current is D V / R_m: with the ESC current limit the generated PID's
+    duty for a large thrust demand is capped at R_m i_max / V; without it, it is not."""
     name = "quat_x_dc"
-    R_m, voltage, limit = value(name, "R_m"), 12.0, 10.0
-    params = [value(name, k) for k in SpeedToDuty.PARAMETERS]
-    stalled = np.zeros((1, 4))
-    plain = SpeedToDuty(*params)(np.full((1, 4), 2500.0), voltage, stalled)
-    capped = SpeedToDuty(*params, current_limit=limit)(np.full((1, 4), 2500.0), voltage, stalled)
-    assert capped == pytest.approx(np.full((1, 4), R_m * limit / voltage), rel=1e-14)
-    assert np.all(plain > capped)
-    assert capped * voltage / R_m == pytest.approx(np.full((1, 4), limit), rel=1e-14)  # the current
+    model = build(name)
+    x0, u0 = control.hover_point(model, params_of(name))
+    R_m, limit = value(name, "R_m"), 10.0
+    signals = dict(signals_at(name, x0, u0))
+    for k in range(1, 5):
+        signals[f"Omega{k}_meas"] = np.zeros(1)  # stalled
+    voltage = float(signals["V_batt"][0])
+    commands = {}
+    for current_limit in (None, limit):
+        pid = CascadedPID(rate=RATE, current_limit=current_limit)
+        pid.reset(plant_of(name))
+        commands[current_limit] = pid.update(0.0, signals, {"Z": -5.0})  # climb: the altitude loop asks for thrust
+    assert commands[limit] == pytest.approx(np.full((1, 4), R_m * limit / voltage), rel=1e-12)
+    assert np.all(commands[None] > commands[limit])
 
 
 def test_dc_vehicle_takes_off_from_rest_only_with_a_current_limit():

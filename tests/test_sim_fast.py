@@ -4,17 +4,19 @@
 loop itself, flown with the same plant, controller, sensors, wind and seeds. Where the two may
 round differently it is numpy's doing, and the tests pin that down:
 
+* the cascaded PID is one generated kernel (derive/controllers) printed twice, into the numpy module
+  the Python loop calls and the C the compiled loop links: the same operations in the same order;
 * numpy hands matrix products to BLAS (blocked sums with fused multiply-adds, in an order that
-  even depends on the batch size): the LQR's ``e @ K.T`` and the inverse mixer of the DC-motor
-  model. Flown on the Python loop with those two products summed term by term (``InOrderLQR``,
-  ``InOrderPID`` below), the results are identical;
-* on CPUs with AVX-512 numpy computes ``arctan2`` and ``arcsin`` with its own SIMD code (the Euler
-  angles of the quaternion models, the position loop); with numpy's dispatch turned off
-  (``NPY_DISABLE_CPU_FEATURES``, in a subprocess) it uses the C library, and the results are
-  identical.
+  even depends on the batch size): the LQR's ``e @ K.T``. Flown on the Python loop with that
+  product summed term by term (``InOrderLQR`` below), the results are identical;
+* numpy computes ``sin``, ``cos``, ``arctan2`` and ``arcsin`` with its own SIMD code on some CPUs
+  (the cascaded PID's heading, Euler angles and position loop; the LQR's heading); with numpy's
+  dispatch turned off (``NPY_DISABLE_CPU_FEATURES``, in a subprocess) it uses the C library, and
+  the results are identical.
 
 Everything else is bit for bit; with both effects as they are, the results agree to 1e-12 of each
-signal's largest magnitude (at least 1, in SI units).
+signal's largest magnitude (at least 1, in SI units): what a few ulps of difference in a
+transcendental function, fed back for a flight of a few seconds, leaves.
 """
 
 from __future__ import annotations
@@ -82,21 +84,6 @@ class InOrderLQR(LQR):
         self.design = dataclasses.replace(self.design, K=self.design.K.view(_InOrderProduct))
 
 
-class InOrderPID(CascadedPID):
-    """The cascaded PID with Plant.allocate's inverse mixer (the DC models') applied in order."""
-
-    def reset(self, plant):
-        super().reset(plant)
-        self._inverse = plant.inverse_mixer()
-
-    def rotor_speeds(self, U):
-        m = self._inverse
-        squares = (
-            m[:, :, 0] * U[:, :1] + m[:, :, 1] * U[:, 1:2] + m[:, :, 2] * U[:, 2:3] + m[:, :, 3] * U[:, 3:4]
-        )
-        return np.sqrt(np.clip(squares, self._speed_low**2, self._speed_high**2))
-
-
 @dataclasses.dataclass(frozen=True)
 class Case:
     """One flight. ``uses``: the numpy functions on its path that may not be the C library's;
@@ -136,10 +123,15 @@ def _per_vehicle_height(t: float) -> np.ndarray:
     return np.array([-1.0, -1.2 + 0.1 * t])
 
 
-_EULER = frozenset({"cos"})
-_POSITION = frozenset({"cos", "sin", "arctan2", "hypot"})
-_QUATERNION = frozenset({"cos", "arctan2", "arcsin"})
+#: The generated cascaded PID evaluates every intermediate of its declaration, whatever the modes:
+#: the heading's sine and cosine, the position loop's arctan2, the quaternion's Euler angles
+#: (arctan2, arcsin) and the yaw wrap's floor.
+_PID = frozenset({"cos", "sin", "arctan2", "arcsin", "floor"})
+_EULER = _PID
+_POSITION = _PID
+_QUATERNION = _PID
 _LQR = frozenset({"cos", "sin"})
+_LQR_QUATERNION = frozenset({"cos", "arctan2", "arcsin"})
 CLIMB = Setpoints({"Z": Step(0.3, -1.3, -1.0), "psi": Step(0.5, 0.2)})
 TUTORIAL = Setpoints({"Z": -1.2, "phi": Pulses([[0.2, 0.5, 0.05]]), "psi_rate": 0.2})
 MOVE = Setpoints({"X": Ramp(0.2, 0.5), "Y": -0.2, "Z": -1.5, "psi": 0.1})
@@ -177,10 +169,10 @@ CASES = [
     Case("quat_x_real", "pid", CLIMB, uses=_QUATERNION),
     Case("quat_x_real", "pid_tutorial", TUTORIAL, uses=_QUATERNION),
     Case("quat_x_real", "pid_position", MOVE, uses=_QUATERNION | _POSITION),
-    Case("quat_x_real", "lqr", HOLD, uses=_LQR | _QUATERNION, blas=True),
-    Case("quat_x_dc", "pid_dc", CLIMB, uses=_QUATERNION, blas=True),
-    Case("quat_x_dc", "pid_dc_position", MOVE, uses=_QUATERNION | _POSITION, blas=True),
-    Case("quat_x_dc", "lqr", HOLD, uses=_LQR | _QUATERNION, blas=True),
+    Case("quat_x_real", "lqr", HOLD, uses=_LQR | _LQR_QUATERNION, blas=True),
+    Case("quat_x_dc", "pid_dc", CLIMB, uses=_QUATERNION),
+    Case("quat_x_dc", "pid_dc_position", MOVE, uses=_QUATERNION | _POSITION),
+    Case("quat_x_dc", "lqr", HOLD, uses=_LQR | _LQR_QUATERNION, blas=True),
     Case("quat_x_dc", "open_loop"),
 ]
 BY_ID = {case.id: case for case in CASES}
@@ -225,7 +217,7 @@ def controller_of(case: Case, in_order: bool = False):
         return OpenLoop(np.stack([hover, 1.001 * hover]), RATE)
     if name == "lqr":
         return (InOrderLQR if in_order else LQR)(RATE)
-    pid = InOrderPID if in_order else CascadedPID
+    pid = CascadedPID
     if name == "pid_tutorial":
         return pid(control.TUTORIAL_GAINS, RATE)
     return pid(control.DEFAULT_GAINS, RATE, current_limit=10.0 if name.startswith("pid_dc") else None)
@@ -436,20 +428,17 @@ def test_blocks_do_not_change_the_flight(monkeypatch):
 
 
 def test_controller_is_left_as_the_python_loop_leaves_it():
-    """The PID blocks' integrals, derivatives and last samples after the flight."""
+    """The generated PID's memory (integrals, filtered rates, last samples) after the flight."""
     case = BY_ID["rigid_x_real-pid"]
     controllers = [controller_of(case), controller_of(case)]
     for engine, pid in zip(("c", "python"), controllers):
         simulate(
             plant_of(case.model), start_of(case.model), pid, 0.5, reference=case.reference, engine=engine
         )
-    for loop in fast.PID_LOOPS:
-        ours, theirs = (c.pids[loop] for c in controllers)
-        np.testing.assert_array_equal(ours.integral, theirs.integral)
-        np.testing.assert_array_equal(ours.derivative, theirs.derivative)
-        assert (ours._last is None) == (theirs._last is None) and ours._started == theirs._started
-        if ours._last is not None:
-            np.testing.assert_array_equal(ours._last, theirs._last)
+    ours, theirs = (c.z for c in controllers)
+    assert ours.shape == (2, len(controllers[0].system.states)) and np.any(ours != 0)
+    scale = np.maximum(np.max(np.abs(theirs), axis=0), 1.0)
+    assert np.max(np.abs(ours - theirs) / scale) <= TOLERANCE
 
 
 # -- which loop flies -------------------------------------------------------------------------------------

@@ -8,6 +8,8 @@ gains and presets, and :mod:`~derive.controllers.codegen` the C and Python files
 
 from __future__ import annotations
 
+from functools import cache
+
 from derive.controllers.cascade import cascaded_pid
 from derive.controllers.gains import DEFAULT_GAINS, parameters
 from derive.controllers.system import DiscreteSystem
@@ -19,9 +21,16 @@ __all__ = ["NAMES", "systems"]
 NAMES = ("pid",)
 
 
+@cache
 def systems(model: Model) -> tuple[DiscreteSystem, ...]:
-    """The controllers generated for ``model``: its cascaded PID, with the gains of
-    :data:`derive.controllers.gains.DEFAULT_GAINS` as defaults."""
-    out = (cascaded_pid(model, parameters(DEFAULT_GAINS)),)
-    assert tuple(s.name for s in out) == NAMES
-    return out
+    """The controllers generated for ``model``, in the order of :data:`NAMES`: its cascaded PID, with
+    the gains of :data:`derive.controllers.gains.DEFAULT_GAINS` as defaults. A controller the model
+    cannot have (it lacks a signal the controller reads) is left out."""
+    declarations = {"pid": lambda: cascaded_pid(model, parameters(DEFAULT_GAINS))}
+    out = []
+    for name in NAMES:
+        try:
+            out.append(declarations[name]())
+        except ValueError:
+            continue
+    return tuple(out)

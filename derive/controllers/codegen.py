@@ -10,6 +10,7 @@ serves every target, as the plant's does.
 from __future__ import annotations
 
 import math
+import types
 from functools import cache
 
 import sympy as sp
@@ -29,7 +30,7 @@ from derive.printing import (
     _PyPrinter,
 )
 
-__all__ = ["c_outputs", "kernel", "python_outputs"]
+__all__ = ["c_outputs", "kernel", "numpy_module", "python_outputs"]
 
 
 def _floats(expr: sp.Expr) -> sp.Expr:
@@ -166,3 +167,13 @@ def python_outputs(system: DiscreteSystem) -> list[render.Output]:
                                    system.model, context))  # fmt: skip
     return files
 
+
+
+@cache
+def numpy_module(system: DiscreteSystem) -> types.ModuleType:
+    """The numpy batch module of ``system`` (``<model>_<name>_numpy.py``, rendered as
+    :func:`python_outputs` writes it), executed in memory: what the simulator's Python loop calls."""
+    (text,) = [o.text for o in python_outputs(system) if o.path.endswith("_numpy.py")]
+    module = types.ModuleType(f"{system.prefix}_numpy")
+    exec(compile(text, f"<generated {system.prefix}_numpy.py>", "exec"), module.__dict__)  # noqa: S102 (our own printed code)
+    return module

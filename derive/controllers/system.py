@@ -192,11 +192,20 @@ class DiscreteSystem:
             names.append(s)
         final = sp.lambdify(names, [list(self.update), list(self.output)], modules=modules)
 
-        def evaluate(z, w, k, p):
+        def evaluate(z, w, k, p, intermediates: dict | None = None):
             values = [*z, *w, *k, *p]
-            for _, fn in steps:
+            for s, fn in steps:
                 values.append(fn(*values))
+                if intermediates is not None:
+                    intermediates[str(s)] = values[-1]
             z_next, command = final(*values)
             return list(z_next), list(command)
 
         return evaluate
+
+    def intermediate_values(self, z, w, k, p) -> dict[str, float]:
+        """Every intermediate (``phi_setpoint``, ``thrust``, ...) at one point, by name, from
+        :meth:`lambdified`: what a sample computes on its way to the commands."""
+        out: dict[str, float] = {}
+        self.lambdified()(z, w, k, p, out)
+        return out

@@ -18,15 +18,15 @@ that produce them (the model's inverse mixer).
 Controllers here:
 
 * :class:`OpenLoop` -- constant or scheduled commands.
-* :class:`CascadedPID` -- altitude, attitude and yaw PID loops (optionally an outer position loop)
-  from :class:`PID` blocks, with a hover feed-forward and tilt compensation; gains in
+* :class:`CascadedPID` -- the generated cascaded PID of the model (:mod:`derive.controllers.cascade`):
+  altitude, attitude and yaw loops, optionally an outer position loop; gains in
   :class:`PIDGains` (:data:`DEFAULT_GAINS` for OS4, :data:`TUTORIAL_GAINS` from the seed paper's
   companion tutorial).
 * :class:`LQR` -- a discrete LQR about hover on the reduced error state of :func:`error_state`
   (:func:`hover_point`, :func:`reduced_linearization`, :func:`lqr_design`).
 
-DC-motor models take duty cycles; :class:`SpeedToDuty` turns wanted rotor speeds into duties with
-the motor's steady state (the ESC's feed-forward).
+DC-motor models take duty cycles: the generated cascaded PID turns its rotor speeds into duties by
+the motors' steady state (:func:`derive.controllers.blocks.speed_to_duty`, the ESC's feed-forward).
 """
 
 from __future__ import annotations
@@ -38,9 +38,12 @@ from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
+import sympy as sp
 
 from derive import analysis, casadi_backend
-from derive.controllers.gains import DEFAULT_GAINS, PRESETS, TUTORIAL_GAINS, Loop, PIDGains
+from derive.controllers import blocks, systems
+from derive.controllers.codegen import numpy_module
+from derive.controllers.gains import DEFAULT_GAINS, PRESETS, TUTORIAL_GAINS, Loop, PIDGains, parameters
 from derive.model import Model
 from derive.options import LIPO_OCV
 from derive.sim.config import table_type
@@ -53,7 +56,6 @@ __all__ = [
     "DEFAULT_GAINS",
     "DROPPED_STATES",
     "LQR",
-    "PID",
     "PRESETS",
     "RATE_SOURCES",
     "TUTORIAL_GAINS",
@@ -66,7 +68,6 @@ __all__ = [
     "PIDGains",
     "PlantLike",
     "ReducedLinearization",
-    "SpeedToDuty",
     "bryson",
     "error_state",
     "from_config",
@@ -125,6 +126,14 @@ class Controller(Protocol):
     def update(self, t: float, signals: Signals, reference: Reference) -> np.ndarray:
         """The command (n, ncmd) at time ``t`` (s), columns in the order of ``plant.command_names``."""
         ...
+
+
+def generated_controller(model: Model, name: str):
+    """The generated controller ``name`` of ``model`` (:func:`derive.controllers.systems`)."""
+    found = [system for system in systems(model) if system.name == name]
+    if not found:
+        raise ValueError(f"{model.name} has no generated controller {name!r}")
+    return found[0]
 
 
 def _command_indices(model: Model) -> list[int]:
@@ -214,188 +223,7 @@ class OpenLoop:
         return self._broadcast(self.commands(t) if callable(self.commands) else self.commands)
 
 
-# -- the PID building block -------------------------------------------------------------------
-
-
-class PID:
-    """A discrete PID for n vehicles at once: ``u = kp e + I - kd y'``, clipped to ``limits``.
-
-    The derivative acts on the measurement ``y``, never on the error, so a setpoint step gives no
-    derivative kick; ``y'`` is the measured rate when the caller has one (a gyroscope), else the
-    backward difference of ``y``. An optional first-order low-pass filter (time constant
-    ``derivative_filter``, s; backward Euler) smooths it. ``I`` is the integral term itself (units of
-    the output), accumulated by forward Euler, ``I += ki e dt``, with two anti-windup measures:
-    it is clamped to ``+-integral_limit``, and it integrates no further than the output limit:
-    while the output is saturated and the error would drive it further, it stops (conditional
-    integration), so it leaves the limit as soon as the error turns.
-
-    Parameters
-    ----------
-    kp, ki, kd : gains, scalars or (n,) arrays.
-    dt : sample time (s), 1 / the controller rate.
-    n : number of vehicles.
-    limits : (low, high) output limits, scalars or (n,).
-    integral_limit : bound on ``|I|`` (output units).
-    derivative_filter : time constant (s) of the derivative's low-pass filter; 0 for none.
-    """
-
-    def __init__(
-        self,
-        kp: float | np.ndarray = 0.0,
-        ki: float | np.ndarray = 0.0,
-        kd: float | np.ndarray = 0.0,
-        *,
-        dt: float,
-        n: int = 1,
-        limits: tuple[float | np.ndarray, float | np.ndarray] = (-math.inf, math.inf),
-        integral_limit: float | np.ndarray = math.inf,
-        derivative_filter: float = 0.0,
-    ) -> None:
-        self.dt = _positive("PID: dt", dt)
-        if derivative_filter < 0:
-            raise ValueError(f"PID: derivative_filter must not be negative, got {derivative_filter!r}")
-        self.kp, self.ki, self.kd = (np.asarray(k, dtype=float) for k in (kp, ki, kd))
-        self.low, self.high = (np.asarray(v, dtype=float) for v in limits)
-        if np.any(self.low > self.high):
-            raise ValueError(f"PID: the low limit {self.low} exceeds the high limit {self.high}")
-        self.integral_limit = np.asarray(integral_limit, dtype=float)
-        if np.any(self.integral_limit < 0):
-            raise ValueError(f"PID: integral_limit must not be negative, got {integral_limit!r}")
-        self.derivative_filter = float(derivative_filter)
-        self.reset(n)
-
-    def reset(self, n: int | None = None) -> None:
-        """Zero the integral and forget the derivative's history (for ``n`` vehicles, if given)."""
-        self.n = self.n if n is None else int(n)
-        self.integral = np.zeros(self.n)
-        self.derivative = np.zeros(self.n)  # the (filtered) measurement rate of the last step
-        self._last: np.ndarray | None = None
-        self._started = False
-
-    def step(self, error: np.ndarray | float, measurement_rate: np.ndarray | float) -> np.ndarray:
-        """One sample from the error and the measurement's rate (the derivative term's input)."""
-        e = np.broadcast_to(np.asarray(error, dtype=float), (self.n,))
-        rate = np.broadcast_to(np.asarray(measurement_rate, dtype=float), (self.n,))
-        if self.derivative_filter > 0 and self._started:
-            alpha = self.dt / (self.derivative_filter + self.dt)
-            self.derivative = self.derivative + alpha * (rate - self.derivative)
-        else:  # the first sample starts the filter where the rate is: no start-up transient
-            self.derivative = rate.copy()
-        self._started = True
-        proportional = self.kp * e
-        damping = -self.kd * self.derivative
-        increment = self.ki * e * self.dt
-        candidate = np.clip(self.integral + increment, -self.integral_limit, self.integral_limit)
-        # Integrate only up to the output limit, and not at all once the limit is reached
-        # without the integral (the integral is never wound down by saturation, only by the error).
-        others = proportional + damping
-        up = (increment > 0) & (others + candidate > self.high)
-        down = (increment < 0) & (others + candidate < self.low)
-        candidate = np.where(
-            up, np.maximum(self.integral, np.minimum(candidate, self.high - others)), candidate
-        )
-        candidate = np.where(
-            down, np.minimum(self.integral, np.maximum(candidate, self.low - others)), candidate
-        )
-        self.integral = candidate
-        return np.clip(others + self.integral, self.low, self.high)
-
-    def update(
-        self,
-        setpoint: np.ndarray | float,
-        measurement: np.ndarray | float,
-        rate: np.ndarray | float | None = None,
-    ) -> np.ndarray:
-        """One sample: error ``setpoint - measurement``; derivative from ``rate`` or by differencing."""
-        y = np.broadcast_to(np.asarray(measurement, dtype=float), (self.n,))
-        if rate is None:
-            rate = np.zeros(self.n) if self._last is None else (y - self._last) / self.dt
-        self._last = y.copy()
-        return self.step(np.asarray(setpoint, dtype=float) - y, rate)
-
-
 # -- cascaded PID -----------------------------------------------------------------------------
-
-
-def _loop_pid(
-    loop: Loop, dt: float, n: int, limits: tuple[np.ndarray | float, np.ndarray | float] | None = None
-) -> PID:
-    """A :class:`PID` with ``loop``'s gains; ``limits`` (if given) narrows ``+-limit``."""
-    low, high = -loop.limit, loop.limit
-    if limits is not None:
-        low, high = np.maximum(low, limits[0]), np.minimum(high, limits[1])
-    return PID(
-        loop.kp, loop.ki, loop.kd, dt=dt, n=n, limits=(low, high),
-        integral_limit=loop.integral_limit, derivative_filter=loop.derivative_filter,
-    )  # fmt: skip
-
-
-class SpeedToDuty:
-    """The ESC's speed-to-duty feed-forward: the duty cycle at which a DC motor runs steadily at a speed.
-
-    From the steady state of the motor rows of :func:`derive.options.dc_motors_on_battery`
-    (``Jr Omega' = Kt i - d Omega^2 - b_m Omega = 0`` and ``D V = R_m i + Ke Omega``, the inductance
-    neglected)::
-
-        i = (d w^2 + b_m w) / Kt,    duty = (R_m i + Ke w) / V_batt,
-
-    clipped to [0, 1]. With the measured battery voltage it also compensates the voltage drop of
-    a discharging battery.
-
-    Far from the steady state the feed-forward alone asks for large currents: a stalled motor at
-    duty D draws ``D V / R_m`` (about 90 A on the tutorial's motors at D = 0.8), which collapses
-    the battery's terminal voltage. With ``current_limit`` (A per motor, like an ESC's) and the
-    measured rotor speed the duty is kept to ``(Ke w_meas +- R_m i_max) / V_batt``.
-
-    Parameters
-    ----------
-    R_m, Ke, Kt, b_m, d : motor resistance (ohm), back-EMF (V s/rad) and torque (N m/A) constants,
-        viscous friction (N m s) and the propeller's drag coefficient (N m s^2), scalars or (n,).
-    current_limit : the largest motor current (A) either way, or None for the plain feed-forward.
-    """
-
-    PARAMETERS = ("R_m", "Ke", "Kt", "b_m", "d")
-
-    def __init__(
-        self,
-        R_m: np.ndarray | float,
-        Ke: np.ndarray | float,
-        Kt: np.ndarray | float,
-        b_m: np.ndarray | float,
-        d: np.ndarray | float,
-        current_limit: float | None = None,
-    ) -> None:
-        self.R_m, self.Ke, self.Kt, self.b_m, self.d = (
-            np.asarray(v, dtype=float) for v in (R_m, Ke, Kt, b_m, d)
-        )
-        if current_limit is not None:
-            current_limit = _positive("SpeedToDuty: current_limit", current_limit)
-        self.current_limit = current_limit
-
-    @classmethod
-    def from_plant(cls, plant: PlantLike, current_limit: float | None = None) -> SpeedToDuty:
-        """The adapter for ``plant``'s motors (its parameters, per vehicle)."""
-        return cls(*(plant.param(name) for name in cls.PARAMETERS), current_limit=current_limit)
-
-    def current(self, speed: np.ndarray) -> np.ndarray:
-        """Motor current (A) holding ``speed`` (rad/s, (n, nrotors)) steady."""
-        w = np.asarray(speed, dtype=float)
-        return (self.d[..., None] * w**2 + self.b_m[..., None] * w) / self.Kt[..., None]
-
-    def __call__(
-        self, speed: np.ndarray, voltage: np.ndarray | float, measured: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Duty cycles (n, nrotors) in [0, 1] for rotor speeds (n, nrotors) at battery voltage (n,) (V);
-        with a current limit, ``measured`` are the rotor speeds now (n, nrotors)."""
-        w = np.asarray(speed, dtype=float)
-        v = np.asarray(voltage, dtype=float)[..., None]
-        duty = (self.R_m[..., None] * self.current(w) + self.Ke[..., None] * w) / v
-        if self.current_limit is not None and measured is not None:
-            back_emf = self.Ke[..., None] * np.asarray(measured, dtype=float)
-            reach = self.R_m[..., None] * self.current_limit
-            duty = np.clip(duty, (back_emf - reach) / v, (back_emf + reach) / v)
-        return np.clip(duty, 0.0, 1.0)
-
 
 #: The open-circuit voltage of one full LiPo cell (V, :data:`derive.options.LIPO_OCV` at soc 1): the
 #: battery voltage assumed when the signals carry no ``V_batt``.
@@ -403,67 +231,55 @@ _FULL_CELL_VOLTAGE = LIPO_OCV[0][1]
 
 
 class CascadedPID:
-    """Altitude, attitude and yaw PID loops, optionally under a position loop, to rotor commands.
+    """The generated cascaded PID of the plant's model (:mod:`derive.controllers.cascade`, whose
+    docstring states the loops), flown through its numpy module: position, altitude, attitude and yaw
+    loops to rotor-speed commands, or duty cycles for DC-motor models.
 
-    Per control step:
-
-    1. Position (when the reference has ``X`` or ``Y``): PID on the world position error with D on
-       the velocity -> horizontal acceleration, turned into the heading frame by the measured yaw
-       -> roll and pitch setpoints (thrust vector ``(-a_forward, -a_right, g)``), each limited to
-       ``max_tilt``. An axis missing from the reference gets no position error (its velocity is
-       damped). Without X and Y, the setpoints are the reference's ``phi``, ``theta`` (default 0).
-    2. Altitude: PID on the height ``-Z`` (D on the measured climb rate ``-Z_dot``), plus ``m g``
-       with the feed-forward, divided by ``max(cos phi cos theta, min_cos_tilt)``, clipped to
-       [0, U1 at the rotor-speed limit]. Without ``Z`` in the reference the height error is zero.
-    3. Roll and pitch: ``"cascade"`` (angle P -> rate PID) or ``"angle"`` (PID on the angle, D on
-       the rate), rates from :func:`measured_rates`. Output: torques (N m).
-    4. Yaw: ``"angle"`` (wrapped psi error P -> yaw-rate PI; psi default 0) or ``"rate"`` (PI on
-       ``psi_rate``, default 0).
-    5. U = (thrust, tau_x / l, tau_y / l, tau_z) -> ``plant.allocate`` -> squared speeds clipped to
-       [max(low, 0)^2, high^2] -> rotor-speed commands; for duty-cycle inputs (DC motors) the
-       speeds go through :class:`SpeedToDuty` at the measured ``V_batt``.
+    ``reset`` sets the generated controller's parameters from ``gains``
+    (:func:`derive.controllers.gains.parameters`), the sample time ``1 / rate``, the plant's
+    rotor-speed limits (its commands' range; 0 and no top speed for duty-cycle commands), the ESC
+    current limit and the desaturation; ``update`` hands it the signals by name and the reference
+    with its ``has_<axis>`` flags. The C loop (:mod:`derive.sim.fast`) calls the same generated C.
 
     Parameters
     ----------
     gains : the loop gains (:data:`DEFAULT_GAINS`, :data:`TUTORIAL_GAINS`, or your own).
-    rate : update rate (Hz); every PID uses dt = 1 / rate.
-    current_limit : DC motors only: the ESCs' current limit (A per motor, see :class:`SpeedToDuty`),
-        applied with the measured rotor speeds (``Omega1_meas..``, else the states); None for none.
-        A flight from rest needs one: stalled motors draw tens of amperes each.
+    rate : update rate (Hz); every loop uses dt = 1 / rate.
+    current_limit : DC motors only: the ESCs' current limit (A per motor), applied with the measured
+        rotor speeds; None for none. A flight from rest needs one: stalled motors draw tens of amperes.
+    desaturate : keep the moments before the collective thrust when rotors saturate (PX4's airmode;
+        :func:`derive.controllers.blocks.allocation`); False clips each rotor on its own.
     """
 
+    NAME = "pid"
+
     def __init__(
-        self, gains: PIDGains = DEFAULT_GAINS, rate: float = 500.0, *, current_limit: float | None = None
-    ) -> None:
+        self, gains: PIDGains = DEFAULT_GAINS, rate: float = 500.0, *, current_limit: float | None = None,
+        desaturate: bool = True,
+    ) -> None:  # fmt: skip
         self.gains = gains
         self.rate = _positive("CascadedPID: rate", rate)
         self.current_limit = current_limit
+        self.desaturate = bool(desaturate)
         self._plant: PlantLike | None = None
 
     def reset(self, plant: PlantLike) -> None:
-        g, n, dt = self.gains, plant.n, 1.0 / self.rate
+        model, n = plant.model, plant.n
+        self.system = generated_controller(model, self.NAME)
+        self._module = numpy_module(self.system)
+        values = dict(zip(self.system.names("k"), self.system.defaults))
+        values |= parameters(self.gains)
+        values["dt"] = 1.0 / self.rate
+        values["desaturate"] = float(self.desaturate)
+        if "current_limit" in values:
+            values["current_limit"] = math.inf if self.current_limit is None else float(self.current_limit)
+        k = np.tile(np.array([values[name] for name in self.system.names("k")]), (n, 1))
+        if not _is_throttle(plant.command_names):
+            k[:, self.system.index("k", "Omega_low")] = np.maximum(np.asarray(plant.command_low, dtype=float)[:, 0], 0.0)
+            k[:, self.system.index("k", "Omega_high")] = np.asarray(plant.command_high, dtype=float)[:, 0]
         self._plant, self._n = plant, n
-        self._l = plant.param("l")
-        self._feed_forward = plant.param("m") * plant.param("g") if g.feed_forward else np.zeros(n)
-        self._throttle = _is_throttle(plant.command_names)
-        if self._throttle:
-            self._duty = SpeedToDuty.from_plant(plant, self.current_limit)
-            self._speed_low, self._speed_high = np.zeros((n, 1)), np.full((n, 1), np.inf)
-            self._voltage = plant.param("n_cells") * _FULL_CELL_VOLTAGE
-        else:
-            self._speed_low = np.maximum(np.asarray(plant.command_low, dtype=float), 0.0)
-            self._speed_high = np.asarray(plant.command_high, dtype=float)
-        mixer = parameter_matrix(plant.model, "mixer_matrix", plant.params)
-        with np.errstate(invalid="ignore"):  # inf * 0 where a rotor adds no thrust
-            self._thrust_max = np.nansum(
-                mixer[:, 0, :] * np.broadcast_to(self._speed_high, (n, mixer.shape[2])) ** 2, axis=1
-            )
-        thrust_range = (-self._feed_forward, self._thrust_max - self._feed_forward)
-        self._pids = {
-            "altitude": _loop_pid(g.altitude, dt, n, thrust_range),
-            **{name: _loop_pid(getattr(g, name), dt, n) for name in PIDGains.loop_names() if name != "altitude"},
-            "position_y": _loop_pid(g.position, dt, n),
-        }
+        self.k = k
+        self.z = np.tile(np.array(self.system.initial, dtype=float), (n, 1))
 
     def unread(self, axes: Sequence[str]) -> dict[str, str]:
         """The reference axes among ``axes`` that :meth:`update` ignores, each with why: the yaw axis
@@ -481,105 +297,30 @@ class CascadedPID:
                 why[axis] = "the position loop sets the attitude while X or Y is given; give one or the other"
         return why
 
-    def _attitude_setpoints(
-        self, signals: Signals, reference: Reference, psi: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        n, g = self._n, self.gains
-        if "X" not in reference and "Y" not in reference:
-            phi, theta = (
-                np.broadcast_to(np.asarray(reference.get(a, 0.0), dtype=float), (n,))
-                for a in ("phi", "theta")
-            )
-            return phi, theta
-        accel = []
-        for axis, pid in (("X", self._pids["position"]), ("Y", self._pids["position_y"])):
-            measured = _column(signals, axis, n)
-            target = _column(reference, axis, n) if axis in reference else measured
-            accel.append(pid.update(target, measured, rate=_column(signals, f"{axis}_dot", n)))
-        c, s = np.cos(psi), np.sin(psi)
-        forward, right = c * accel[0] + s * accel[1], -s * accel[0] + c * accel[1]
-        gravity = self._plant.param("g")
-        # Thrust direction R e3 ~ (-a_forward, -a_right, g) in the heading frame, and R e3 there is
-        # (cos phi sin theta, -sin phi, cos phi cos theta) (ZYX): solve for theta, then phi.
-        theta = np.arctan2(-forward, gravity)
-        phi = np.arctan2(right, np.hypot(forward, gravity))
-        return np.clip(phi, -g.max_tilt, g.max_tilt), np.clip(theta, -g.max_tilt, g.max_tilt)
-
     def update(self, t: float, signals: Signals, reference: Reference) -> np.ndarray:
         if self._plant is None:
             raise RuntimeError("CascadedPID: call reset(plant) before update")
-        n, g, pids = self._n, self.gains, self._pids
-        phi, theta, psi = (_column(signals, a, n) for a in ("phi", "theta", "psi"))
-        p, q, r = measured_rates(signals, n)
-        phi_d, theta_d = self._attitude_setpoints(signals, reference, psi)
+        w = controller_inputs(self.system, signals, reference, self._n)
+        z_next, command = self._module.step(self.z.T, w, self.k.T, self._plant.params.T)
+        self.z = np.column_stack(z_next)
+        return np.column_stack(command)
 
-        z = _column(signals, "Z", n)
-        height_ref = -_column(reference, "Z", n) if "Z" in reference else -z
-        thrust = self._feed_forward + pids["altitude"].update(
-            height_ref, -z, rate=-_column(signals, "Z_dot", n)
-        )
-        thrust = np.clip(
-            thrust / np.maximum(np.cos(phi) * np.cos(theta), g.min_cos_tilt), 0.0, self._thrust_max
-        )
 
-        torques = []
-        for axis, angle, target, body_rate in (("roll", phi, phi_d, p), ("pitch", theta, theta_d, q)):
-            if g.attitude_mode == "cascade":
-                rate_setpoint = pids[axis].update(target, angle, rate=body_rate)
-                torques.append(pids[f"{axis}_rate"].update(rate_setpoint, body_rate))
-            else:
-                torques.append(pids[axis].update(target, angle, rate=body_rate))
-        if g.yaw_mode == "angle":
-            psi_d = _column(reference, "psi", n) if "psi" in reference else np.zeros(n)
-            yaw_rate_setpoint = pids["yaw"].step(_wrap(psi_d - psi), r)
+def controller_inputs(system, signals: Signals, reference: Reference, n: int) -> np.ndarray:
+    """A generated controller's inputs w (NW, n): the signals by name, each reference axis
+    ``<axis>_ref`` (0 where not given) and its flag ``has_<axis>``."""
+    rows = []
+    for name in system.names("w"):
+        if name.startswith("has_"):
+            rows.append(np.full(n, 1.0 if name[4:] in reference else 0.0))
+        elif name.endswith("_ref"):
+            axis = name[:-4]
+            rows.append(_column(reference, axis, n) if axis in reference else np.zeros(n))
+        elif name in signals:
+            rows.append(_column(signals, name, n))
         else:
-            yaw_rate_setpoint = _column(reference, "psi_rate", n) if "psi_rate" in reference else np.zeros(n)
-        torques.append(pids["yaw_rate"].update(yaw_rate_setpoint, r))
-
-        U = np.column_stack([thrust, torques[0] / self._l, torques[1] / self._l, torques[2]])
-        speeds = self.rotor_speeds(U)
-        if not self._throttle:
-            return speeds
-        voltage = _column(signals, "V_batt", n) if "V_batt" in signals else self._voltage
-        return self._duty(speeds, voltage, _measured_speeds(signals, n, speeds.shape[1]))
-
-    @property
-    def pids(self) -> Mapping[str, PID]:
-        """The PID blocks by loop name (:meth:`PIDGains.loop_names`, and ``position_y``), after reset."""
-        if self._plant is None:
-            raise RuntimeError("CascadedPID: call reset(plant) before reading its PID blocks")
-        return self._pids
-
-    def constants(self) -> dict[str, object]:
-        """The per-vehicle constants :meth:`reset` computed, as :meth:`update` uses them (for the C loop
-        of :mod:`derive.sim.fast`): arm ``l``, ``feed_forward`` and ``thrust_max`` (N), the rotor-speed
-        limits ``speed_low``, ``speed_high`` (rad/s), and for duty-cycle commands the default battery
-        ``voltage`` (V) and the :class:`SpeedToDuty` ``duty`` (both None otherwise)."""
-        if self._plant is None:
-            raise RuntimeError("CascadedPID: call reset(plant) before reading its constants")
-        return {
-            "l": self._l,
-            "feed_forward": self._feed_forward,
-            "thrust_max": self._thrust_max,
-            "speed_low": self._speed_low,
-            "speed_high": self._speed_high,
-            "voltage": self._voltage if self._throttle else None,
-            "duty": self._duty if self._throttle else None,
-        }
-
-    def rotor_speeds(self, U: np.ndarray) -> np.ndarray:
-        """Rotor speeds (n, nrotors; rad/s) for generalized inputs U (n, 4), within the speed limits."""
-        squares = np.asarray(self._plant.allocate(U), dtype=float)
-        return np.sqrt(np.clip(squares, self._speed_low**2, self._speed_high**2))
-
-
-def _measured_speeds(signals: Signals, n: int, nrotors: int) -> np.ndarray | None:
-    """The rotor speeds (n, nrotors) from the rotor-speed sensors, else the states, else None."""
-    for pattern in ("Omega{}_meas", "Omega{}"):
-        names = [pattern.format(k) for k in range(1, nrotors + 1)]
-        if all(name in signals for name in names):
-            return np.column_stack([_column(signals, name, n) for name in names])
-    return None
+            raise KeyError(f"{system.prefix}: the signals have no {name!r}")
+    return np.array(rows)
 
 
 # -- LQR about hover --------------------------------------------------------------------------
@@ -798,6 +539,13 @@ def _hover_state(model: Model, soc: float) -> np.ndarray:
     return x
 
 
+def _duty(model: Model, p: np.ndarray, speed: float, voltage: float) -> float:
+    """The ESC duty that holds ``speed`` at ``voltage`` (:func:`derive.controllers.blocks.speed_to_duty`)."""
+    w, v = sp.Symbol("w"), sp.Symbol("v")
+    duty = blocks.speed_to_duty(w, v)[0].xreplace(dict(zip(model.p, p)))
+    return float(duty.xreplace({w: speed, v: voltage}))
+
+
 def _hover_guess(
     model: Model, p: np.ndarray, base: np.ndarray, extra: list[int], commands: list[int]
 ) -> np.ndarray:
@@ -818,8 +566,7 @@ def _hover_guess(
             x[extra] = states
             y = casadi_backend.functions(model, compiled=False)["h"](x, np.zeros(model.nu), p)
             voltage = float(np.asarray(y.full()).ravel()[model.output_names.index("V_batt")])
-        adapter = SpeedToDuty(*(values[n] for n in SpeedToDuty.PARAMETERS))
-        guess = list(adapter(speeds[None, :], voltage)[0])
+        guess = [min(max(_duty(model, p, speed, voltage), 0.0), 1.0) for speed in speeds]
     else:
         guess = list(speeds)
     return np.array(states + guess)

@@ -67,9 +67,6 @@ __all__ = [
     "ENGINES",
     "FLIGHT",
     "MODES",
-    "PID_CONSTANTS",
-    "PID_LOOPS",
-    "PID_STATE",
     "REFERENCE_AXES",
     "STATUS",
     "fly",
@@ -82,26 +79,10 @@ __all__ = [
 ENGINES = ("auto", "python", "c")
 #: The controllers the C loop flies, by the number it knows them by.
 CONTROLLERS = {"open_loop": 0, "pid": 1, "lqr": 2}
-#: The PID blocks of :class:`CascadedPID`, in the order the C holds them.
-PID_LOOPS = (
-    "altitude",
-    "roll",
-    "pitch",
-    "roll_rate",
-    "pitch_rate",
-    "yaw",
-    "yaw_rate",
-    "position",
-    "position_y",
-)
-#: One :class:`~derive.sim.control.PID`'s constants and its state, in C order.
-PID_CONSTANTS = ("kp", "ki", "kd", "low", "high", "integral_limit", "derivative_filter", "dt")
-PID_STATE = ("integral", "derivative", "last", "has_last", "started")
 #: The reference axes the controllers read, in the order of the reference arrays.
 REFERENCE_AXES = references.AXES
-#: Mode bits: CascadedPID's attitude cascade, yaw-angle loop and ESC current limit; LQR's
-#: battery-voltage scaling.
-MODES = {"cascade": 1, "yaw_angle": 2, "current_limit": 4, "voltage": 1}
+#: Mode bits: LQR's battery-voltage scaling (the cascaded PID's modes are its generated parameters).
+MODES = {"voltage": 1}
 #: Outcome of a block: flown through, a state stopped being finite, every battery cut off.
 STATUS = {"flying": 0, "diverged": 1, "stopped": 2}
 #: Most control steps per block (the progress bar moves between blocks) and most numbers in one
@@ -184,29 +165,24 @@ def _signal_sources(model: Model) -> dict[str, int]:
     return sources
 
 
-def _pid_signals(model: Model) -> dict | None:
-    """The signals CascadedPID reads (None when the model lacks one: the Python loop says which)."""
-    sources = _signal_sources(model)
-    needed = ("X", "Y", "Z", "X_dot", "Y_dot", "Z_dot", "phi", "theta", "psi")
-    rates = next((names for names in control.RATE_SOURCES if all(n in sources for n in names)), None)
-    if (
-        rates is None
-        or not all(name in sources for name in needed)
-        or len(command_names(model)) != model.nrotors
-    ):
+def _pid_inputs(model: Model) -> list[str] | None:
+    """The generated cascaded PID's inputs w as C expressions of the loop's signal vector ``s``, the
+    reference ``ref`` and its flags ``has`` (None when the model has no such controller: the Python
+    loop says why)."""
+    try:
+        system = control.generated_controller(model, CascadedPID.NAME)
+    except ValueError:
         return None
-    speeds = None
-    for pattern in ("Omega{}_meas", "Omega{}"):
-        names = [pattern.format(k) for k in range(1, model.nrotors + 1)]
-        if all(name in sources for name in names):
-            speeds = [sources[name] for name in names]
-            break
-    return {
-        **{name: sources[name] for name in needed},
-        "rates": [sources[name] for name in rates],
-        "v_batt": sources.get("V_batt"),
-        "speeds": speeds,
-    }
+    sources = _signal_sources(model)
+    out = []
+    for name in system.names("w"):
+        if name.startswith("has_"):
+            out.append(f"(has[REF_{name[4:].upper()}] ? 1.0 : 0.0)")
+        elif name.endswith("_ref"):
+            out.append(f"ref[REF_{name[:-4].upper()}]")
+        else:
+            out.append(f"s[{sources[name]}]")
+    return out
 
 
 def _lqr_layout(model: Model) -> dict:
@@ -233,15 +209,13 @@ def _lqr_layout(model: Model) -> dict:
 
 def _layouts(model: Model) -> dict[str, list[tuple[str, int]]]:
     """Each controller's arrays: (name, size) in order, per vehicle (``own``) or shared (``common``)."""
-    nr, ncmd = model.nrotors, len(command_names(model))
-    pid = [(loop, len(PID_CONSTANTS)) for loop in PID_LOOPS]
-    scalars = ("l", "feed_forward", "thrust_max", "g", "max_tilt", "min_cos_tilt", "voltage", "current_limit")
-    pid += [(name, 1) for name in scalars + control.SpeedToDuty.PARAMETERS]
-    pid += [("speed_low2", nr), ("speed_high2", nr), ("inverse_mixer", nr * 4)]
+    ncmd = len(command_names(model))
+    pid = _pid_inputs(model) is not None
+    system = control.generated_controller(model, CascadedPID.NAME) if pid else None
     return {
         "open_loop": [("commands", ncmd)],
-        "pid": pid,
-        "pid_state": [(loop, len(PID_STATE)) for loop in PID_LOOPS],
+        "pid": [("k", len(system.params))] if pid else [("k", 1)],
+        "pid_state": [("z", len(system.states))] if pid else [("z", 1)],
         "lqr": [("u0", ncmd), ("reference", model.nx), ("low", ncmd), ("high", ncmd)],
         "lqr_common": [("K", ncmd * _lqr_layout(model)["nr"]), ("voltage", 1)],
     }
@@ -261,7 +235,7 @@ def _offsets(layout: list[tuple[str, int]]) -> tuple[dict[str, int], int]:
 
 def template_context(model: Model) -> dict:
     """What ``templates/c/sim_control.c.j2`` needs beyond the driver's context, as plain data: the
-    model's commands and wind inputs, which signal each controller reads (:func:`_pid_signals`,
+    model's commands and wind inputs, which signal each controller reads (:func:`_pid_inputs`,
     :func:`_lqr_layout`), the arrays' layouts and the C's names for the numbers above."""
     layouts = _layouts(model)
     return {
@@ -274,7 +248,7 @@ def template_context(model: Model) -> dict:
             model.input_index(w) for w in ("wind_X", "wind_Y", "wind_Z") if w in model.input_names
         ],
         "throttle": control._is_throttle(command_names(model)),
-        "pid": _pid_signals(model),
+        "pid": _pid_inputs(model),
         "lqr": _lqr_layout(model),
         "layouts": [
             {
@@ -286,8 +260,6 @@ def template_context(model: Model) -> dict:
         ],
         "v_batt_output": model.output_names.index("V_batt") if "V_batt" in model.output_names else None,
         "soc_state": model.index("soc") if "soc" in model.state_names else None,
-        "pid_constants": list(PID_CONSTANTS),
-        "pid_state": list(PID_STATE),
         "controllers": CONTROLLERS,
         "modes": MODES,
         "status": STATUS,
@@ -332,7 +304,7 @@ def unsupported(plant: Plant, controller: object, wind: object = None, sensors: 
         )
     if kind is OpenLoop and callable(controller.commands):
         return "the OpenLoop's commands are a schedule (a callable), which only Python can evaluate"
-    if kind is CascadedPID and _pid_signals(plant.model) is None:
+    if kind is CascadedPID and _pid_inputs(plant.model) is None:
         return f"{plant.model.name} lacks a signal CascadedPID reads"
     if wind is not None and not (_fixed_wind(wind) and len(plant.wind_index) == 3):
         return "the wind is not a built-in profile (or the model has no wind inputs)"
@@ -376,9 +348,7 @@ def _controller_arrays(
         )
         return CONTROLLERS["open_loop"], 0, none, _pack(layouts["open_loop"], n, {"commands": commands}), none
     if type(controller) is CascadedPID:
-        mode, own = _pid_arrays(controller, plant)
-        state = np.zeros((n, _offsets(layouts["pid_state"])[1]))
-        return CONTROLLERS["pid"], mode, none, own, state
+        return CONTROLLERS["pid"], 0, none, np.ascontiguousarray(controller.k), np.ascontiguousarray(controller.z)
     c = controller.constants()
     own = _pack(layouts["lqr"], n, {name: c[name] for name in ("u0", "reference", "low", "high")})
     voltage = math.nan if c["voltage"] is None else c["voltage"]
@@ -387,46 +357,10 @@ def _controller_arrays(
     return CONTROLLERS["lqr"], mode, common.ravel(), own, none
 
 
-def _pid_arrays(controller: CascadedPID, plant: Plant) -> tuple[int, np.ndarray]:
-    """CascadedPID's mode bits and per-vehicle constants: its PID blocks' gains and limits, and
-    what :meth:`CascadedPID.reset` computed."""
-    model, n, gains, c = plant.model, plant.n, controller.gains, controller.constants()
-    values: dict[str, object] = {}
-    for loop in PID_LOOPS:
-        pid = controller.pids[loop]
-        values[loop] = np.column_stack([np.broadcast_to(getattr(pid, name), (n,)) for name in PID_CONSTANTS])
-    values |= {"g": plant.param("g"), "max_tilt": gains.max_tilt, "min_cos_tilt": gains.min_cos_tilt}
-    values |= {name: c[name] for name in ("l", "feed_forward", "thrust_max")}
-    values["speed_low2"] = np.broadcast_to(c["speed_low"] ** 2, (n, model.nrotors))  # as rotor_speeds squares
-    values["speed_high2"] = np.broadcast_to(c["speed_high"] ** 2, (n, model.nrotors))
-    duty = c["duty"]
-    limited = duty is not None and duty.current_limit is not None
-    values["voltage"] = 0.0 if duty is None else c["voltage"]
-    values["current_limit"] = duty.current_limit if limited else 0.0
-    for name in control.SpeedToDuty.PARAMETERS:
-        values[name] = 0.0 if duty is None else getattr(duty, name)
-    values["inverse_mixer"] = 0.0
-    if model.rotor_commands is None:  # Plant.allocate's minimum-norm inverse of the mixer matrix
-        values["inverse_mixer"] = plant.inverse_mixer()
-    mode = MODES["cascade"] if gains.attitude_mode == "cascade" else 0
-    mode |= MODES["yaw_angle"] if gains.yaw_mode == "angle" else 0
-    mode |= MODES["current_limit"] if limited else 0
-    return mode, _pack(_layouts(model)["pid"], n, values)
-
-
-def _write_back(controller: object, model: Model, state: np.ndarray) -> None:
-    """Leave the PID blocks as the Python loop leaves them (their state after the last update)."""
-    if type(controller) is not CascadedPID:
-        return
-    offsets, _ = _offsets(_layouts(model)["pid_state"])
-    for loop in PID_LOOPS:
-        pid = controller.pids[loop]
-        integral, derivative, last, has_last, started = (
-            state[:, offsets[loop] + k] for k in range(len(PID_STATE))
-        )
-        pid.integral, pid.derivative = integral.copy(), derivative.copy()
-        pid._last = last.copy() if has_last[0] else None
-        pid._started = bool(started[0])
+def _write_back(controller: object, state: np.ndarray) -> None:
+    """Leave the generated PID's memory as the Python loop leaves it (after the last update)."""
+    if type(controller) is CascadedPID:
+        controller.z = state.copy()
 
 
 # -- one block's inputs ---------------------------------------------------------------------------------
@@ -616,7 +550,7 @@ def fly(
         bar.close()
     recorder.add(np.array([t_now]), x[None], u[None], y[None])
     ended[np.isnan(ended)] = t_now
-    _write_back(controller, model, state)
+    _write_back(controller, state)
     return Result(
         model.name, *recorder.arrays(),
         model.state_names, model.input_names, model.output_names, plant.params.copy(), reason, ended,

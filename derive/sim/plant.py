@@ -42,9 +42,10 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from derive import casadi_backend, codegen, render
+from derive import casadi_backend, codegen, controllers, render
 from derive.airframes import builtin_airframe
 from derive.catalog import default_airframe
+from derive.controllers import codegen as controller_codegen
 from derive.model import Model
 from derive.sim.errors import SimulationError
 
@@ -158,6 +159,9 @@ def _driver_sources(model: Model) -> dict[str, str]:
     }
     driver = render.render(f"{model.name}_sim.c", "c/sim.c.j2", model.name, context)
     files[f"{model.name}_sim.c"] = driver.text
+    for system in controllers.systems(model):  # the generated controllers, which the closed loop calls
+        files |= {Path(o.path).name: o.text for o in controller_codegen.c_outputs(system, f"{model.name}.h")
+                  if not o.path.endswith("_f32.c")}  # fmt: skip
     loop_context = {**context, **_control(model)}  # the closed loop in C (derive.sim.fast)
     loop = render.render(f"{model.name}_sim_control.c", "c/sim_control.c.j2", model.name, loop_context)
     files[f"{model.name}_sim_control.c"] = loop.text
@@ -190,7 +194,7 @@ def _fingerprint(model: Model, compiler: str) -> str:
     the C is printed only when no library with the key exists.
     """
     package = Path(__file__).resolve().parents[1]
-    sources = sorted(package.glob("*.py")) + sorted((package / "sim").glob("*.py"))
+    sources = sorted(package.glob("*.py")) + sorted((package / "sim").glob("*.py")) + sorted((package / "controllers").glob("*.py"))
     sources += sorted((render.TEMPLATES / "c").glob("*.j2"))
     parts = [model.name, *(repr(getattr(model, f.name)) for f in dataclasses.fields(model))]
     parts += [p.read_text(encoding="utf-8") for p in sources] + [sp.__version__, compiler, *CFLAGS]
@@ -230,6 +234,7 @@ def _build(model: Model, compiler: str, folder: Path, library: Path) -> None:
         for name, text in _driver_sources(model).items():
             (work / name).write_text(text, encoding="utf-8")
         sources = [f"{model.name}.c", f"{model.name}_sim.c", f"{model.name}_sim_control.c"]
+        sources += [f"{system.prefix}.c" for system in controllers.systems(model)]
         _compile(compiler, work, sources, work / library.name)
         folder.mkdir(exist_ok=True)
         for built in sorted(work.iterdir(), key=lambda f: f.suffix == ".so"):  # the library last
