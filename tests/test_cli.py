@@ -207,19 +207,20 @@ def test_generate_out_writes_one_model_for_a_custom_airframe_and_nothing_else(tm
         "c/quadcopter_models.mk", "python/table6_plus.py", "python/table6_plus_numpy.py", "docs/equations.md",
         # its controller, beside the plant
         "c/table6_plus_pid.h", "c/table6_plus_pid.c", "c/table6_plus_pid_f32.c", "python/table6_plus_pid.py",
-        "python/table6_plus_pid_numpy.py",
+        "python/table6_plus_pid_numpy.py", "c/table6_plus_lqr.h", "c/table6_plus_lqr.c", "c/table6_plus_lqr_f32.c",
+        "python/table6_plus_lqr.py", "python/table6_plus_lqr_numpy.py",
     }  # fmt: skip
     assert set(snapshot(out)) == expected | {"c/mine.c"} and keep.read_text() == "int mine;\n"
     header = (out / "c" / "table6_plus.h").read_text()
     assert "Bresciani2008" in header and "{ 1.0, 0.24, 0.0081," in header  # Bresciani's m, l, Ixx
-    assert "QUADCOPTER_MODELS := table6_plus table6_plus_pid\n" in (out / "c" / "quadcopter_models.mk").read_text()
+    assert "QUADCOPTER_MODELS := table6_plus table6_plus_pid table6_plus_lqr\n" in (out / "c" / "quadcopter_models.mk").read_text()
 
 
 def test_generate_out_creates_a_new_folder_whose_parent_exists(tmp_path):
     result = run_cli(["generate", "--model", "quat_x", "--out", "new"], cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "new" / "c" / "quat_x.h").is_file()
-    assert result.stdout.startswith("derive: 13 file(s) written in new\n")
+    assert result.stdout.startswith("derive: 18 file(s) written in new\n")
 
 
 def test_console_script_and_module_are_the_same_program():

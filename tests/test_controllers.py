@@ -34,7 +34,8 @@ SEED = 20261224
 
 @pytest.fixture(scope="module")
 def systems():
-    return {name: controllers.systems(build(name))[0] for name in MODELS}
+    """(model, controller name) -> the generated controller's declaration."""
+    return {(name, s.name): s for name in MODELS for s in controllers.systems(build(name))}
 
 
 def _points(system: DiscreteSystem, model, n: int, seed: int) -> list[tuple[np.ndarray, ...]]:
@@ -58,6 +59,8 @@ def _points(system: DiscreteSystem, model, n: int, seed: int) -> list[tuple[np.n
                 w.append(rng.uniform(9.0, 12.6))
             elif q.name.startswith("Omega"):
                 w.append(rng.uniform(200.0, 900.0))
+            elif q.name == "soc":
+                w.append(rng.uniform(0.2, 1.0))
             else:
                 w.append(rng.normal(0.0, 0.5))
         k = []
@@ -78,6 +81,18 @@ def _points(system: DiscreteSystem, model, n: int, seed: int) -> list[tuple[np.n
                 k.append(rng.uniform(0.3, 1.0))
             elif q.name.startswith("derivative_filter"):
                 k.append(rng.choice([0.0, 0.005]))
+            elif q.name.startswith("K_"):  # the LQR's gains, hover point and limits
+                k.append(rng.normal(0.0, 1.0))
+            elif q.name.startswith("u0_"):
+                k.append(rng.uniform(0.2, 600.0))
+            elif q.name.startswith("ref_"):
+                k.append(rng.normal(0.0, 0.3) + (1.0 if q.name == "ref_qw" else 0.0))
+            elif q.name.startswith("low_"):
+                k.append(rng.choice([-math.inf, rng.uniform(0.0, 200.0)]))
+            elif q.name.startswith("high_"):
+                k.append(rng.choice([math.inf, rng.uniform(600.0, 1200.0)]))
+            elif q.name == "V0":
+                k.append(rng.choice([0.0, rng.uniform(10.0, 12.6)]))
             else:
                 k.append(default * rng.uniform(0.5, 1.5) if default else rng.uniform(0.0, 2.0))
         p = p0 * rng.uniform(0.8, 1.2, p0.shape)
@@ -93,9 +108,10 @@ def _c_step(system: DiscreteSystem, tmp_path, precision: str):
     pointer = ctypes.POINTER(ctype)
 
     def step(z, w, k, p):
-        arrays = [np.ascontiguousarray(a, dtype=dtype) for a in (z, w, k, p)]
+        z, w, k, p = (np.ascontiguousarray(a, dtype=dtype) for a in (z, w, k, p))
         z_next, command = np.full(len(system.states), np.nan, dtype), np.full(len(system.outputs), np.nan, dtype)
-        fn(*(a.ctypes.data_as(pointer) for a in (*arrays, z_next, command)))
+        arrays = (z, w, k, p, z_next, command) if system.states else (w, k, p, command)  # no memory: no z
+        fn(*(a.ctypes.data_as(pointer) for a in arrays))
         return z_next, command
 
     return step
@@ -106,6 +122,9 @@ def _compare(actual, expected, tol, label):
     as the magnitude of its terms: a rotor's speed is the root of a difference of squares of the
     largest's size, so its rounding follows that size, not its own; equal infinities agree."""
     actual, expected = np.asarray(actual, dtype=float), np.asarray(expected, dtype=float)
+    if expected.size == 0:  # a controller without memory
+        assert actual.size == 0, label
+        return
     same_inf = np.isinf(expected) & (actual == expected)
     finite = np.where(same_inf, 0.0, expected)
     magnitude = max(1.0, float(np.max(np.abs(finite))))
@@ -122,10 +141,11 @@ def _tolerance(tol: float, array: str) -> float:
 
 
 @pytest.mark.parametrize("name", MODELS)
-def test_generated_cascaded_pid_matches_its_declaration(name, systems, tmp_path):
+@pytest.mark.parametrize("controller", controllers.NAMES)
+def test_generated_controller_matches_its_declaration(name, controller, systems, tmp_path):
     """C double and float, Python and numpy against lambdify of the declaration, at 40 random points
     (the float C at the float-rounded point, to its tolerance)."""
-    system = systems[name]
+    system = systems[name, controller]
     model = build(name)
     reference = system.lambdified()
     scalar = load_module(GENERATED_PY / f"{system.prefix}.py")
@@ -140,7 +160,7 @@ def test_generated_cascaded_pid_matches_its_declaration(name, systems, tmp_path)
         rounded = [np.asarray(a, dtype=np.float32).astype(float) for a in point]
         for got, want, what in zip(c["float"](*rounded), reference(*rounded), ("z_next", "command")):
             _compare(got, want, _tolerance(PRECISIONS["float"][3], what), f"{name} c_float {what} at point {i}")
-    columns = [np.column_stack([pt[j] for pt in points]) for j in range(4)]
+    columns = [np.column_stack([pt[j] for pt in points]) if len(points[0][j]) else () for j in range(4)]
     got = batch.step(*columns)
     for j, pt in enumerate(points):
         expected = reference(*pt)
@@ -283,3 +303,49 @@ def test_speed_to_duty_holds_the_commanded_speed_on_the_dc_motor_plant():
     for i in range(1, model.nrotors + 1):
         assert abs(xdot[model.index(f"Omega{i}")]) < 1e-9 * speed, f"Omega{i}' = {xdot[model.index(f'Omega{i}')]}"
     assert 0 < duty < 1
+
+
+@pytest.mark.parametrize("name", ["table6_x", "rigid_x_real", "quat_x", "quat_x_dc"])
+def test_lqr_gains_solve_the_riccati_equation_and_the_generated_law_applies_them(name):
+    """The design's K against the discrete algebraic Riccati equation of its zero-order-hold pair
+    (scipy's solver, independent of python-control's dlqr): the residual of the equation and
+    K = (R + B'PB)^-1 B'PA, with every closed-loop eigenvalue inside the unit circle. Then the
+    generated LQR with the design's parameters: a small deviation dx from hover gives
+    u0 - K T dx to first order (T the design's map from the state to the reduced coordinates), so the
+    generated error coordinates are the design's."""
+    import scipy.linalg
+
+    from derive.sim import control
+
+    model = build(name)
+    p = nominal(model)
+    design = control.lqr_design(model, p, 500.0)
+    A, B, Q, R = design.reduced.Ad, design.reduced.Bd, design.Q, design.R
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    residual = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A) + Q
+    assert np.max(np.abs(residual)) <= 1e-9 * np.max(np.abs(P))
+    np.testing.assert_allclose(design.K, np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A), rtol=1e-6, atol=1e-9)
+    assert np.max(np.abs(np.linalg.eigvals(A - B @ design.K))) < 1.0
+
+    system = next(s for s in controllers.systems(model) if s.name == "lqr")
+    plant = type("Plant", (), {})()  # what LQR.reset reads of a plant
+    plant.model, plant.n, plant.params = model, 1, p[None, :]
+    plant.command_names = system.names("command")
+    low, high = (0.0, 1.0) if plant.command_names[0].startswith("throttle") else (0.0, math.inf)
+    plant.command_low, plant.command_high = np.full((1, len(plant.command_names)), low), np.full((1, len(plant.command_names)), high)
+    plant.param = lambda key: p[[q.name for q in model.params].index(key)][None]
+    plant.allocate = lambda U: np.array([[float(e.xreplace({**dict(zip(model.p, p)), **{g.symbol: v for g, v in zip(model.generalized, U[0])}}))
+                                          for e in model.allocation * sp.Matrix([g.symbol for g in model.generalized])]])  # fmt: skip
+    lqr = control.LQR(500.0)
+    lqr.reset(plant)
+    x0, u0 = lqr.design.reduced.x0, lqr.design.reduced.commands
+    step = system.lambdified()
+    rng = np.random.default_rng(SEED)
+    dx = rng.normal(0.0, 1.0, model.nx) * 1e-6
+    w = dict(zip(model.state_names, x0 + dx)) | {"V_batt": 0.0}
+    if "V_batt" in system.names("w"):  # the design voltage itself: no scaling
+        w["V_batt"] = lqr.k[0][system.index("k", "V0")]
+    inputs = [w.get(n, 0.0) for n in system.names("w")]
+    _, command = step([], inputs, list(lqr.k[0]), list(p))
+    linear = u0 - design.K @ (design.reduced.error_state.T @ dx)
+    np.testing.assert_allclose(np.clip(command, low, high), np.clip(linear, low, high), rtol=1e-9, atol=1e-9 * np.max(np.abs(u0)))

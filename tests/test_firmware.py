@@ -263,7 +263,12 @@ def test_firmware_size_lists_code_and_stack_of_every_function(build):
         for name in ((fn.name, "rk4_chain", f"{fn.name}_stage") if "x_next" in fn.outputs and fn.step_jacobians else (fn.name,))
     ]
     # and every generated controller's three functions (derive/controllers)
-    expected += [f"{model}_{c}_f32_{name}" for model in ALL_MODELS for c in controllers.NAMES for name in ("init", "defaults", "step")]
+    expected += [
+        f"{system.prefix}_f32_{name}"
+        for model in ALL_MODELS
+        for system in controllers.systems(catalog.build(model))
+        for name in (("init",) if system.states else ()) + ("defaults", "step")
+    ]
     # and rk4's static inline sin/cos helper where gcc keeps a copy of it (as ".constprop",
     # specialised for the arguments rk4 passes); rk4 writes its stages out
     kept = [n for n in rows if n not in expected]

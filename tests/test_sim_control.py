@@ -592,41 +592,55 @@ def test_full_quaternion_linearization_is_uncontrollable(name):
         ct.dlqr(lin.Ad, lin.Bd, np.eye(13), np.eye(4))
 
 
+def generated_error(model, x: np.ndarray, ref: np.ndarray, psi: float | None = None) -> np.ndarray:
+    """The reduced error the generated LQR (derive.controllers.lqr) computes for state x against the
+    hover state ref (and a reference heading psi, if given), in the design's coordinate order."""
+    system = control.generated_controller(model, "lqr")
+    k = dict(zip(system.names("k"), system.defaults)) | {f"ref_{n}": v for n, v in zip(model.state_names, ref)}
+    w = dict(zip(model.state_names, x)) | ({"psi_ref": psi, "has_psi": 1.0} if psi is not None else {})
+    values = system.intermediate_values(
+        [], [w.get(n, 0.0) for n in system.names("w")], [k[n] for n in system.names("k")], list(params_of(model.name))
+    )
+    names = control.error_state(model, ref).names
+    return np.array([values.get(f"error_{n}", values.get(f"diff_{n}")) for n in names])
+
+
 @pytest.mark.parametrize("name", ["quat_x_real", "rigid_x_real"])
 def test_error_state_is_the_first_order_reduced_coordinate(name):
-    """error(x0 + E dz) = dz to first order; a roll by a is the rotation vector (2 sin(a/2), 0, 0)."""
+    """The generated LQR's error of x0 + E dz is dz to first order (E the design's map from the reduced
+    coordinates to the state); a roll by a is the rotation vector (2 sin(a/2), 0, 0)."""
     model = build(name)
     x0, _ = control.hover_point(model, params_of(name))
     es = control.error_state(model, x0)
     dz = np.random.default_rng(0).normal(size=len(es.names)) * 1e-6
-    assert es.error(x0 + es.E @ dz, x0)[0] == pytest.approx(dz, abs=1e-11)
+    assert generated_error(model, x0 + es.E @ dz, x0) == pytest.approx(dz, abs=1e-11)
     if "qw" in model.state_names:
         x = x0.copy()
         x[model.indices("qw", "qx")] = math.cos(0.4 / 2), math.sin(0.4 / 2)
-        rot = es.error(x, x0)[0][[es.names.index(n) for n in ("rot_x", "rot_y", "rot_z")]]
+        rot = generated_error(model, x, x0)[[es.names.index(n) for n in ("rot_x", "rot_y", "rot_z")]]
         assert rot == pytest.approx([2 * math.sin(0.2), 0.0, 0.0], abs=1e-15)
 
 
 def test_error_state_is_yaw_invariant():
-    """The same offset seen from a yawed reference gives the same error as from heading 0."""
+    """The same offset seen from a yawed reference gives the same error as from heading 0: the state
+    turned by the yaw (position and velocity rotated, the quaternion premultiplied by the yaw's,
+    written out here) against the reference heading."""
     name = "quat_x_real"
     model = build(name)
     x0, _ = control.hover_point(model, params_of(name))
-    es = control.error_state(model, x0)
     x = x0.copy()
     x[model.indices("X", "Y", "X_dot")] = 0.3, -0.2, 0.5
     x[model.indices("qw", "qy")] = math.cos(0.05), math.sin(0.05)  # pitched by 0.1 rad
-    at_zero = es.error(x, x0)
+    at_zero = generated_error(model, x, x0)
     yaw = 1.2
     turn = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-    xr, ref = x.copy(), x0.copy()
+    xr = x.copy()
     for pair in (("X", "Y"), ("X_dot", "Y_dot")):
         xr[model.indices(*pair)] = turn @ x[model.indices(*pair)]
-    q_yaw = np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
-    quat = model.indices("qw", "qx", "qy", "qz")
-    ref[quat] = q_yaw
-    xr[quat] = control._quat_multiply(q_yaw[None, :], x[None, quat])[0]
-    assert es.error(xr, ref) == pytest.approx(at_zero, abs=1e-12)
+    c, s_ = math.cos(yaw / 2), math.sin(yaw / 2)
+    qw, qx, qy, qz = x[model.indices("qw", "qx", "qy", "qz")]
+    xr[model.indices("qw", "qx", "qy", "qz")] = c * qw - s_ * qz, c * qx - s_ * qy, c * qy + s_ * qx, c * qz + s_ * qw
+    assert generated_error(model, xr, x0, psi=yaw) == pytest.approx(at_zero, abs=1e-12)
 
 
 @pytest.mark.parametrize("name", ["rigid_x_real", "quat_x_real", "quat_x_dc"])

@@ -140,7 +140,7 @@ def c_outputs(system: DiscreteSystem, plant_header: str) -> list[render.Output]:
         used = {array for _, array, _ in body.loads}
         context = {
             **common, "header": header, "suffix": target.suffix, "ctype": target.ctype, "note": target.note,
-            "fn": {**_c_body(body, target.ctype, sizes, False), "unused": [a for a in "zwkp" if a not in used]},
+            "fn": {**_c_body(body, target.ctype, sizes, False), "unused": [a for a in "zwkp" if a not in used and (a != "z" or system.states)]},
             "ops": body.ops, "initial": [_literal(v, target.precision) for v in system.initial],
             "defaults": [_literal(v, target.precision) for v in system.defaults],
         }  # fmt: skip

@@ -44,11 +44,11 @@ from derive import analysis, casadi_backend
 from derive.controllers import blocks, systems
 from derive.controllers.codegen import numpy_module
 from derive.controllers.gains import DEFAULT_GAINS, PRESETS, TUTORIAL_GAINS, Loop, PIDGains, parameters
+from derive.controllers.lqr import DROPPED_STATES, ROTATION_VECTOR, reduced_names
 from derive.model import Model
 from derive.options import LIPO_OCV
 from derive.sim.config import table_type
 from derive.sim.plant import command_names, parameter_matrix
-from derive.sim.run import euler_from_quaternion
 from derive.wording import did_you_mean, shown
 
 __all__ = [
@@ -173,11 +173,6 @@ def _positive(where: str, value: object) -> float:
     ):
         raise ValueError(f"{where} must be a positive number, got {shown(value)}")
     return float(value)
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    """Angles to [-pi, pi)."""
-    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 # -- open loop --------------------------------------------------------------------------------
@@ -325,39 +320,18 @@ def controller_inputs(system, signals: Signals, reference: Reference, n: int) ->
 
 # -- LQR about hover --------------------------------------------------------------------------
 
-#: States a reduced error state leaves out: the battery's state of charge only drifts
-#: (``soc' = -I / Q``, hours against the seconds of flight dynamics); it is treated as a slowly
-#: varying parameter of the design (the LQR compensates the battery voltage instead, see :class:`LQR`).
-DROPPED_STATES = ("soc",)
-
 _POSITION = ("X", "Y", "Z")
 _VELOCITY = ("X_dot", "Y_dot", "Z_dot")
 _EULER = ("phi", "theta", "psi")
 _QUATERNION = ("qw", "qx", "qy", "qz")
 _RATES = ("p", "q", "r", "phi_dot", "theta_dot", "psi_dot")
-_ROTATION_VECTOR = ("rot_x", "rot_y", "rot_z")
+_ROTATION_VECTOR = ROTATION_VECTOR
 
 
 def _quat_left(q: np.ndarray) -> np.ndarray:
     """The matrix L(q) with ``q (x) a = L(q) a`` (Hamilton product, scalar first)."""
     w, x, y, z = q
     return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
-
-
-def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise Hamilton products of (n, 4) quaternions."""
-    aw, ax, ay, az = a.T
-    bw, bx, by, bz = b.T
-    return np.column_stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])  # fmt: skip
-
-
-def _yaw_quaternion(psi: np.ndarray) -> np.ndarray:
-    return np.column_stack([np.cos(psi / 2), np.zeros_like(psi), np.zeros_like(psi), np.sin(psi / 2)])
 
 
 @dataclass(frozen=True, eq=False)
@@ -388,52 +362,6 @@ class ErrorState:
     E: np.ndarray
     T: np.ndarray
 
-    def _index(self, names: Sequence[str]) -> list[int] | None:
-        return [self.state_names.index(n) for n in names] if set(names) <= set(self.state_names) else None
-
-    def heading(self, x: np.ndarray) -> np.ndarray:
-        """The yaw (rad) of states x (n, nx): ``psi``, or the quaternion's ZYX yaw, or 0."""
-        euler, quat = self._index(_EULER), self._index(_QUATERNION)
-        if euler is not None:
-            return x[:, euler[2]]
-        if quat is not None:
-            return euler_from_quaternion(x[:, quat])[2]
-        return np.zeros(len(x))
-
-    def error(self, x: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """The reduced error (n, nr) of states x (n, nx) from reference states (n, nx).
-
-        Position and velocity errors are turned into the reference's heading frame (a yaw rotation of
-        the world): a design at heading 0 then serves every heading (Table 6's rows as printed are
-        not symmetric under yaw, so for ``table6_*`` only near heading 0). The yaw error is wrapped to
-        [-pi, pi); the quaternion error takes the shorter way (``w >= 0``). At heading 0 its
-        linearization about ``x0`` is ``T``.
-        """
-        x, reference = np.atleast_2d(x), np.atleast_2d(reference)
-        diff = x - reference
-        heading = self.heading(reference)
-        c, s = np.cos(heading), np.sin(heading)
-        for pair in (("X", "Y"), ("X_dot", "Y_dot")):
-            index = self._index(pair)
-            if index is not None:
-                i, j = index
-                diff[:, i], diff[:, j] = c * diff[:, i] + s * diff[:, j], -s * diff[:, i] + c * diff[:, j]
-        euler, quat = self._index(_EULER), self._index(_QUATERNION)
-        if euler is not None:
-            diff[:, euler[2]] = _wrap(diff[:, euler[2]])
-        columns = []
-        for name in self.names:
-            if name in _ROTATION_VECTOR:
-                continue
-            columns.append(diff[:, self.state_names.index(name)])
-        if quat is None:
-            return np.column_stack(columns)
-        q_ref = reference[:, quat] * np.array([1.0, -1.0, -1.0, -1.0])
-        dq = _quat_multiply(q_ref, x[:, quat])
-        rotation = 2 * np.where(dq[:, :1] < 0, -1.0, 1.0) * dq[:, 1:]  # q and -q: the same attitude
-        at = self.names.index("rot_x")
-        return np.column_stack(columns[:at] + list(rotation.T) + columns[at:])
-
     def reduce(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The reduced pair ``(T A E, T B)`` of a full linearization."""
         return self.T @ A @ self.E, self.T @ B
@@ -452,11 +380,7 @@ def error_state(model: Model, x0: Sequence[float] | None = None) -> ErrorState:
     has_quat = set(_QUATERNION) <= set(names)
     if x0.shape != (model.nx,):
         raise ValueError(f"{model.name}: x0 has shape {x0.shape}, expected ({model.nx},)")
-    reduced: list[str] = []
-    for name in names:
-        if name in DROPPED_STATES or (has_quat and name in _QUATERNION[1:]):
-            continue
-        reduced.extend(_ROTATION_VECTOR if has_quat and name == "qw" else (name,))
+    reduced = list(reduced_names(model))  # the generated LQR's coordinates (derive.controllers.lqr)
     E = np.zeros((model.nx, len(reduced)))
     T = np.zeros((len(reduced), model.nx))
     for k, name in enumerate(reduced):
@@ -729,10 +653,11 @@ class LQR:
 
     ``reset`` designs for ``plant.model`` with the first vehicle's parameters (:func:`lqr_design`);
     every vehicle shares K, but each gets its own hover commands where they have a closed form
-    (rotor-speed commands: ``sqrt(allocate(m g, 0, 0, 0))``). The error ``e`` comes from the state
-    signals (:meth:`ErrorState.error`) against the reference: position ``X``, ``Y``, ``Z``
-    (default 0) and heading ``psi`` (default 0); attitude references are not used (LQR regulates
-    the whole state to hover).
+    (rotor-speed commands: ``sqrt(allocate(m g, 0, 0, 0))``). The law itself is the generated LQR
+    (:mod:`derive.controllers.lqr`, flown through its numpy module here and its C in the C loop):
+    the reduced error of the state signals against the hover state with the reference's position
+    ``X``, ``Y``, ``Z`` and heading ``psi`` where given; attitude references are not used (LQR
+    regulates the whole state to hover).
 
     DC-motor models are designed on the duty cycles directly (the throttle is the input of their
     linearization, with the rotor speeds as states) at ``soc``; the duty is then scaled by
@@ -745,6 +670,8 @@ class LQR:
     Q, R : weights, default Bryson's rule with ``scales`` (:data:`BRYSON_SCALES`).
     soc : the state of charge the DC-motor design assumes.
     """
+
+    NAME = "lqr"
 
     def __init__(
         self,
@@ -775,7 +702,7 @@ class LQR:
         )
         reduced = self.design.reduced
         n = plant.n
-        self._n, self._model = n, model
+        self._n, self._model, self._plant_params = n, model, plant.params
         self._reference = np.tile(reduced.x0, (n, 1))
         self._u0 = np.tile(reduced.commands, (n, 1))
         self._low, self._high = (
@@ -801,38 +728,36 @@ class LQR:
             if len(rotor) == model.nrotors:
                 self._reference[:, rotor] = speeds
 
-    def constants(self) -> dict[str, object]:
-        """The per-vehicle constants :meth:`reset` computed, as :meth:`update` uses them (for the C loop
-        of :mod:`derive.sim.fast`): hover commands ``u0`` (n, ncmd), the reference state ``reference``
-        (n, nx), the command limits ``low``, ``high`` (n, ncmd) and the design voltage ``voltage`` (V,
-        DC-motor models with a battery; None otherwise)."""
-        if self.design is None:
-            raise RuntimeError("LQR: call reset(plant) before reading its constants")
-        return {
-            "u0": self._u0, "reference": self._reference, "low": self._low, "high": self._high,
-            "voltage": self._voltage,
-        }  # fmt: skip
+        self._fill_parameters(plant)
+
+    def _fill_parameters(self, plant: PlantLike) -> None:
+        """The generated LQR's parameters per vehicle (n, NK): the design's K on the reduced error's
+        coordinates, the hover commands and state, the command limits, the design voltage."""
+        model, n = plant.model, plant.n
+        self.system = generated_controller(model, self.NAME)
+        self._module = numpy_module(self.system)
+        names = self.system.names("k")
+        coordinates = self.design.reduced.names
+        k = np.tile(np.array(self.system.defaults, dtype=float), (n, 1))
+        column = {name: i for i, name in enumerate(names)}
+        for c, command in enumerate(plant.command_names):
+            for e, coordinate in enumerate(coordinates):
+                k[:, column[f"K_{command}_{coordinate}"]] = self.design.K[c, e]
+            k[:, column[f"u0_{command}"]] = self._u0[:, c]
+            k[:, column[f"low_{command}"]] = self._low[:, c]
+            k[:, column[f"high_{command}"]] = self._high[:, c]
+        for i, state in enumerate(model.state_names):
+            k[:, column[f"ref_{state}"]] = self._reference[:, i]
+        if "V0" in column:
+            k[:, column["V0"]] = 0.0 if self._voltage is None else self._voltage
+        self.k = k
 
     def update(self, t: float, signals: Signals, reference: Reference) -> np.ndarray:
         if self.design is None:
             raise RuntimeError("LQR: call reset(plant) before update")
-        n, model = self._n, self._model
-        x = np.column_stack([_column(signals, name, n) for name in model.state_names])
-        target = self._reference.copy()
-        for axis in _POSITION:
-            if axis in reference:
-                target[:, model.index(axis)] = _column(reference, axis, n)
-        if "psi" in reference:
-            psi = _column(reference, "psi", n)
-            if "psi" in model.state_names:
-                target[:, model.index("psi")] = psi
-            else:
-                target[:, model.indices(*_QUATERNION)] = _yaw_quaternion(psi)
-        e = self.design.reduced.error_state.error(x, target)
-        u = self._u0 - e @ self.design.K.T
-        if self._voltage is not None and "V_batt" in signals:
-            u = u * (self._voltage / _column(signals, "V_batt", n))[:, None]
-        return np.clip(u, self._low, self._high)
+        w = controller_inputs(self.system, signals, reference, self._n)
+        _, command = self._module.step((), w, self.k.T, self._plant_params.T)
+        return np.column_stack(command)
 
 
 # -- configuration ----------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """The closed loop of :func:`derive.sim.run.simulate` in C, for the built-in controllers.
 
-:func:`simulate` spends nearly all of a step in numpy (the PID blocks, the sensors), not in the
-compiled plant. For the controllers of :mod:`derive.sim.control` (:class:`CascadedPID`,
+:func:`simulate` spends nearly all of a step in Python and numpy (the controller, the sensors),
+not in the compiled plant. For the controllers of :mod:`derive.sim.control` (:class:`CascadedPID`,
 :class:`LQR`, :class:`OpenLoop` with constant commands) the whole loop runs here in C instead
 (``templates/c/sim_control.c.j2``, compiled into the plant's library), in blocks of control steps;
 ``simulate(..., engine="auto")`` picks it when it applies (:func:`takes`). Per block, Python
@@ -23,28 +23,24 @@ The C then does what the loop of :func:`simulate` does, in its order: readings f
 the end of the previous interval, the controller, the command limits, motors off past a battery
 cut-off, the record, the plant steps with the wind, the finite check, the cut-off check (each
 vehicle's timer of its time below ``V_cutoff``, and its state of charge: the rule
-:mod:`derive.sim.run` states). The controller's arithmetic follows the numpy code operation by
-operation (numpy's NaN-propagating ``maximum``, ``minimum`` and ``clip``, its ``remainder``),
-compiled without contraction (:data:`derive.sim.plant.CFLAGS`), so the results equal the Python
-loop's bit for bit where numpy itself computes as the C library does. They can differ in the last bits where it does not:
+:mod:`derive.sim.run` states). The controllers are the generated ones (:mod:`derive.controllers`):
+the C loop links their C, the Python loop calls their numpy module, both printed from one kernel,
+so the two compute the same operations in the same order (compiled without contraction,
+:data:`derive.sim.plant.CFLAGS`). The results equal the Python loop's bit for bit where numpy
+itself computes as the C library does; they can differ in the last bits where it does not: numpy
+computes ``sin``, ``cos``, ``arctan2`` and ``arcsin`` with its own SIMD code on some CPUs (the
+heading, the Euler angles of the quaternion, the position loop); with that code disabled
+(``NPY_DISABLE_CPU_FEATURES``) numpy uses the C library and the results are identical again.
 
-* matrix products, which numpy hands to BLAS (blocked sums with fused multiply-adds, in an order
-  that even depends on the batch size): the LQR's ``e @ K.T`` and the inverse mixer of models
-  without a generated allocation (the DC-motor models);
-* ``arctan2`` and ``arcsin``, which numpy computes with its own SIMD code on CPUs with AVX-512
-  (the Euler angles of quaternion models, the position loop); with that code disabled
-  (``NPY_DISABLE_CPU_FEATURES``) numpy uses the C library and the results are identical again.
-
-Gains, limits, hover commands and the other constants come from the controller after its
-``reset`` (Python decides them once, as for the Python loop); which signal a controller reads (a
-state, a sensor's reading, an Euler angle of the quaternion) is fixed per model in the template's
-context (:func:`template_context`), with the layouts of the arrays handed over.
+Gains, limits, hover commands and the other parameters come from the controller after its
+``reset`` (Python decides them once, as for the Python loop); which signal a controller's input
+is (a state, a sensor's reading, a reference) is fixed per model in the template's context
+(:func:`template_context`), with the layouts of the arrays handed over.
 """
 
 from __future__ import annotations
 
 import ctypes
-import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 
@@ -66,7 +62,6 @@ __all__ = [
     "CONTROLLERS",
     "ENGINES",
     "FLIGHT",
-    "MODES",
     "REFERENCE_AXES",
     "STATUS",
     "fly",
@@ -81,8 +76,6 @@ ENGINES = ("auto", "python", "c")
 CONTROLLERS = {"open_loop": 0, "pid": 1, "lqr": 2}
 #: The reference axes the controllers read, in the order of the reference arrays.
 REFERENCE_AXES = references.AXES
-#: Mode bits: LQR's battery-voltage scaling (the cascaded PID's modes are its generated parameters).
-MODES = {"voltage": 1}
 #: Outcome of a block: flown through, a state stopped being finite, every battery cut off.
 STATUS = {"flying": 0, "diverged": 1, "stopped": 2}
 #: Most control steps per block (the progress bar moves between blocks) and most numbers in one
@@ -114,10 +107,8 @@ FLIGHT = (
     ("const double *", "low", "(n, NCMD) command limits"),
     ("const double *", "high", "(n, NCMD)"),
     ("int", "controller", "FLY_OPEN_LOOP, FLY_PID or FLY_LQR"),
-    ("int", "mode", "FLY_CASCADE | FLY_YAW_ANGLE | FLY_CURRENT_LIMIT (PID), FLY_VOLTAGE (LQR)"),
-    ("const double *", "common", "constants every vehicle shares (LQR: K, V0)"),
-    ("const double *", "own", "(n, OL_SIZE | CP_SIZE | LQ_SIZE) each vehicle's constants"),
-    ("double *", "state", "(n, CPS_SIZE) the PID blocks' states (integral, derivative, ...)"),
+    ("const double *", "own", "(n, OL_SIZE | CP_SIZE | LQ_SIZE) each vehicle's commands or controller parameters k"),
+    ("double *", "state", "(n, CPS_SIZE) the cascaded PID's memory z, updated in place"),
     ("const double *", "reference", "(steps, n, NREF) setpoints of the axes not tabled; NULL: none"),
     ("const unsigned char *", "referenced", "(steps, NREF) the reference has axis a at step k"),
     ("const unsigned char *", "tabled", "(NREF,) axis a is a segment table, evaluated in C"),
@@ -152,77 +143,57 @@ class _Flight(ctypes.Structure):
 
 
 def _signal_sources(model: Model) -> dict[str, int]:
-    """Signal name -> index into the C's signal vector ``[x, y, Euler angles of the quaternion]``.
-
-    The same precedence as the signals of :func:`derive.sim.run.simulate`: the states, then the
-    outputs (a reading replaces a state of the same name), then for quaternion models the Euler
-    angles.
-    """
+    """Signal name -> index into the C's signal vector ``[x, y]``, with the precedence of the signals
+    of :func:`derive.sim.run.simulate`: the states, then the outputs (a reading replaces a state of
+    the same name)."""
     sources = {name: i for i, name in enumerate(model.state_names)}
     sources |= {name: model.nx + j for j, name in enumerate(model.output_names)}
-    if "qw" in model.state_names:
-        sources |= {name: model.nx + model.ny + k for k, name in enumerate(("phi", "theta", "psi"))}
     return sources
 
 
-def _pid_inputs(model: Model) -> list[str] | None:
-    """The generated cascaded PID's inputs w as C expressions of the loop's signal vector ``s``, the
-    reference ``ref`` and its flags ``has`` (None when the model has no such controller: the Python
-    loop says why)."""
+def _inputs(model: Model, name: str) -> list[str] | None:
+    """The generated controller ``name``'s inputs w as C expressions of the loop's signal vector
+    ``s``, the reference ``ref`` and its flags ``has`` (None when the model has no such controller:
+    the Python loop says why)."""
     try:
-        system = control.generated_controller(model, CascadedPID.NAME)
+        system = control.generated_controller(model, name)
     except ValueError:
         return None
     sources = _signal_sources(model)
     out = []
-    for name in system.names("w"):
-        if name.startswith("has_"):
-            out.append(f"(has[REF_{name[4:].upper()}] ? 1.0 : 0.0)")
-        elif name.endswith("_ref"):
-            out.append(f"ref[REF_{name[:-4].upper()}]")
+    for entry in system.names("w"):
+        if entry.startswith("has_"):
+            out.append(f"(has[REF_{entry[4:].upper()}] ? 1.0 : 0.0)")
+        elif entry.endswith("_ref"):
+            out.append(f"ref[REF_{entry[:-4].upper()}]")
         else:
-            out.append(f"s[{sources[name]}]")
+            out.append(f"s[{sources[entry]}]")
     return out
 
 
-def _lqr_layout(model: Model) -> dict:
-    """The reduced error state of :meth:`derive.sim.control.ErrorState.error`, as indices."""
-    names = model.state_names
-    reduced = control.error_state(model).names
-    rotation = ("rot_x", "rot_y", "rot_z")
-    index = {name: i for i, name in enumerate(names)}
-    return {
-        "nr": len(reduced),
-        "columns": [
-            {"rotation": rotation.index(name)} if name in rotation else {"state": index[name]}
-            for name in reduced
-        ],
-        "pairs": [
-            [index[a], index[b]] for a, b in (("X", "Y"), ("X_dot", "Y_dot")) if a in index and b in index
-        ],
-        "positions": [[REFERENCE_AXES.index(a), index[a]] for a in ("X", "Y", "Z")],
-        "psi": index["psi"] if all(a in index for a in ("phi", "theta", "psi")) else None,
-        "x_sources": [_signal_sources(model)[name] for name in names],
-        "v_batt": _signal_sources(model).get("V_batt"),
-    }
+def _sizes(model: Model, name: str) -> tuple[int, int]:
+    """(NK, NZ) of the generated controller ``name`` (1 for what it does not have: no zero-length arrays)."""
+    try:
+        system = control.generated_controller(model, name)
+    except ValueError:
+        return 1, 1
+    return len(system.params), max(len(system.states), 1)
 
 
 def _layouts(model: Model) -> dict[str, list[tuple[str, int]]]:
-    """Each controller's arrays: (name, size) in order, per vehicle (``own``) or shared (``common``)."""
+    """Each controller's arrays per vehicle: (name, size) in order."""
     ncmd = len(command_names(model))
-    pid = _pid_inputs(model) is not None
-    system = control.generated_controller(model, CascadedPID.NAME) if pid else None
+    (pid_k, pid_z), (lqr_k, _) = _sizes(model, CascadedPID.NAME), _sizes(model, LQR.NAME)
     return {
         "open_loop": [("commands", ncmd)],
-        "pid": [("k", len(system.params))] if pid else [("k", 1)],
-        "pid_state": [("z", len(system.states))] if pid else [("z", 1)],
-        "lqr": [("u0", ncmd), ("reference", model.nx), ("low", ncmd), ("high", ncmd)],
-        "lqr_common": [("K", ncmd * _lqr_layout(model)["nr"]), ("voltage", 1)],
+        "pid": [("k", pid_k)],
+        "pid_state": [("z", pid_z)],
+        "lqr": [("k", lqr_k)],
     }
 
 
-#: The C's macro prefix of each layout (OL_COMMANDS, CP_ALTITUDE, CPS_ROLL, LQ_U0, LQC_K, ...).
-_PREFIXES = {"open_loop": "OL", "pid": "CP", "pid_state": "CPS", "lqr": "LQ", "lqr_common": "LQC"}
+#: The C's macro prefix of each layout (OL_COMMANDS, CP_K, CPS_Z, LQ_K).
+_PREFIXES = {"open_loop": "OL", "pid": "CP", "pid_state": "CPS", "lqr": "LQ"}
 
 
 def _offsets(layout: list[tuple[str, int]]) -> tuple[dict[str, int], int]:
@@ -235,8 +206,8 @@ def _offsets(layout: list[tuple[str, int]]) -> tuple[dict[str, int], int]:
 
 def template_context(model: Model) -> dict:
     """What ``templates/c/sim_control.c.j2`` needs beyond the driver's context, as plain data: the
-    model's commands and wind inputs, which signal each controller reads (:func:`_pid_inputs`,
-    :func:`_lqr_layout`), the arrays' layouts and the C's names for the numbers above."""
+    model's commands and wind inputs, which signal each generated controller reads (:func:`_inputs`),
+    the arrays' layouts and the C's names for the numbers above."""
     layouts = _layouts(model)
     return {
         "ncmd": len(command_names(model)),
@@ -248,8 +219,8 @@ def template_context(model: Model) -> dict:
             model.input_index(w) for w in ("wind_X", "wind_Y", "wind_Z") if w in model.input_names
         ],
         "throttle": control._is_throttle(command_names(model)),
-        "pid": _pid_inputs(model),
-        "lqr": _lqr_layout(model),
+        "pid": _inputs(model, CascadedPID.NAME),
+        "lqr": _inputs(model, LQR.NAME),
         "layouts": [
             {
                 "prefix": _PREFIXES[kind],
@@ -261,7 +232,6 @@ def template_context(model: Model) -> dict:
         "v_batt_output": model.output_names.index("V_batt") if "V_batt" in model.output_names else None,
         "soc_state": model.index("soc") if "soc" in model.state_names else None,
         "controllers": CONTROLLERS,
-        "modes": MODES,
         "status": STATUS,
         "flight": [{"ctype": ctype, "name": name, "doc": doc} for ctype, name, doc in FLIGHT],
     }
@@ -304,7 +274,7 @@ def unsupported(plant: Plant, controller: object, wind: object = None, sensors: 
         )
     if kind is OpenLoop and callable(controller.commands):
         return "the OpenLoop's commands are a schedule (a callable), which only Python can evaluate"
-    if kind is CascadedPID and _pid_inputs(plant.model) is None:
+    if kind in (CascadedPID, LQR) and _inputs(plant.model, kind.NAME) is None:
         return f"{plant.model.name} lacks a signal CascadedPID reads"
     if wind is not None and not (_fixed_wind(wind) and len(plant.wind_index) == 3):
         return "the wind is not a built-in profile (or the model has no wind inputs)"
@@ -339,22 +309,17 @@ def takes(engine: str, plant: Plant, controller: object, wind: object = None, se
 
 def _controller_arrays(
     controller: object, plant: Plant
-) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray]:
-    """(kind, mode, common, own, state) of a controller after its reset: the arrays of :func:`_layouts`."""
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """(kind, own, state) of a controller after its reset: the arrays of :func:`_layouts`."""
     layouts, n, none = _layouts(plant.model), plant.n, np.zeros(1)
     if type(controller) is OpenLoop:
         commands = np.broadcast_to(
             np.asarray(controller.commands, dtype=float), (n, len(plant.command_names))
         )
-        return CONTROLLERS["open_loop"], 0, none, _pack(layouts["open_loop"], n, {"commands": commands}), none
+        return CONTROLLERS["open_loop"], _pack(layouts["open_loop"], n, {"commands": commands}), none
     if type(controller) is CascadedPID:
-        return CONTROLLERS["pid"], 0, none, np.ascontiguousarray(controller.k), np.ascontiguousarray(controller.z)
-    c = controller.constants()
-    own = _pack(layouts["lqr"], n, {name: c[name] for name in ("u0", "reference", "low", "high")})
-    voltage = math.nan if c["voltage"] is None else c["voltage"]
-    common = _pack(layouts["lqr_common"], 1, {"K": controller.design.K.ravel(), "voltage": voltage})
-    mode = MODES["voltage"] if c["voltage"] is not None and "V_batt" in _signal_sources(plant.model) else 0
-    return CONTROLLERS["lqr"], mode, common.ravel(), own, none
+        return CONTROLLERS["pid"], np.ascontiguousarray(controller.k), np.ascontiguousarray(controller.z)
+    return CONTROLLERS["lqr"], np.ascontiguousarray(controller.k), none
 
 
 def _write_back(controller: object, state: np.ndarray) -> None:
@@ -465,7 +430,7 @@ def fly(
     x, u, y_true, cutoff = start.x, start.u, start.y_true, start.cutoff
     substeps, record_every, samples = start.substeps, start.record_every, start.samples
     y = np.zeros_like(y_true)
-    kind, mode, common, own, state = _controller_arrays(controller, plant)
+    kind, own, state = _controller_arrays(controller, plant)
 
     block = max(1, min(BLOCK_STEPS, BLOCK_NUMBERS // (n * max(model.ny, 1))))
     records = -(-block // record_every) + 1  # the most records one block writes
@@ -485,11 +450,11 @@ def fly(
     covered = None if sensors is None else sensors.covered
     tables = _reference_tables(reference)
     arrays = {"x": x, "u": u, "p": plant.params, "y_true": y_true, "y": y, "low": low, "high": high,
-              "common": common, "own": own, "state": state, "stopped": stopped, "ended": ended,
+              "own": own, "state": state, "stopped": stopped, "ended": ended,
               "below": below, "x_rec": x_rec, "u_rec": u_rec, "y_rec": y_rec, **tables}  # fmt: skip
     flight = _Flight(
         n=n, substeps=substeps, record_every=record_every, flags=plant.flags, dt=dt, rate=rate,
-        controller=kind, mode=mode, covered=_pointer(covered), v_cutoff=_pointer(v_cutoff),
+        controller=kind, covered=_pointer(covered), v_cutoff=_pointer(v_cutoff),
         t_cutoff=_pointer(t_cutoff), **{name: a.ctypes.data for name, a in arrays.items()},
     )  # fmt: skip
     sim_fly = _library(model).sim_fly
