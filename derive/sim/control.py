@@ -41,13 +41,14 @@ import numpy as np
 import sympy as sp
 
 from derive import analysis, casadi_backend
-from derive.controllers import blocks, systems
+from derive.controllers import blocks
 from derive.controllers.codegen import numpy_module
 from derive.controllers.gains import DEFAULT_GAINS, PRESETS, TUTORIAL_GAINS, Loop, PIDGains, parameters
 from derive.controllers.lqr import DROPPED_STATES, ROTATION_VECTOR, reduced_names
 from derive.model import Model
 from derive.options import LIPO_OCV
 from derive.sim.config import table_type
+from derive.sim.loop_layout import controller as generated_controller
 from derive.sim.plant import command_names, parameter_matrix
 from derive.wording import did_you_mean, shown
 
@@ -126,14 +127,6 @@ class Controller(Protocol):
     def update(self, t: float, signals: Signals, reference: Reference) -> np.ndarray:
         """The command (n, ncmd) at time ``t`` (s), columns in the order of ``plant.command_names``."""
         ...
-
-
-def generated_controller(model: Model, name: str):
-    """The generated controller ``name`` of ``model`` (:func:`derive.controllers.systems`)."""
-    found = [system for system in systems(model) if system.name == name]
-    if not found:
-        raise ValueError(f"{model.name} has no generated controller {name!r}")
-    return found[0]
 
 
 def _command_indices(model: Model) -> list[int]:

@@ -35,7 +35,7 @@ heading, the Euler angles of the quaternion, the position loop); with that code 
 Gains, limits, hover commands and the other parameters come from the controller after its
 ``reset`` (Python decides them once, as for the Python loop); which signal a controller's input
 is (a state, a sensor's reading, a reference) is fixed per model in the template's context
-(:func:`template_context`), with the layouts of the arrays handed over.
+(:func:`derive.sim.loop_layout.template_context`), with the layouts of the arrays handed over.
 """
 
 from __future__ import annotations
@@ -46,15 +46,15 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from derive.model import Model
-from derive.sim import control, references
+from derive.sim import references
 from derive.sim import sensors as sensors_module
 from derive.sim import wind as wind_module
 from derive.sim.control import LQR, CascadedPID, OpenLoop
-from derive.sim.plant import Plant, _library, command_names
+from derive.sim.flight import PROGRESS_AFTER, cutoff_reason, start_flight, start_recording
+from derive.sim.loop_layout import CONTROLLERS, FLIGHT, REFERENCE_AXES, STATUS, inputs, layouts, pack
+from derive.sim.plant import Plant, _library
 from derive.sim.record import Recorder
 from derive.sim.result import Result, diverged_reason
-from derive.sim.run import PROGRESS_AFTER, cutoff_reason, start_flight, start_recording
 
 __all__ = [
     "BLOCK_NUMBERS",
@@ -66,190 +66,21 @@ __all__ = [
     "STATUS",
     "fly",
     "takes",
-    "template_context",
     "unsupported",
 ]
 
 #: ``simulate(engine=...)``: ``"auto"`` (the C loop when it applies), ``"python"``, ``"c"``.
 ENGINES = ("auto", "python", "c")
-#: The controllers the C loop flies, by the number it knows them by.
-CONTROLLERS = {"open_loop": 0, "pid": 1, "lqr": 2}
-#: The reference axes the controllers read, in the order of the reference arrays.
-REFERENCE_AXES = references.AXES
-#: Outcome of a block: flown through, a state stopped being finite, every battery cut off.
-STATUS = {"flying": 0, "diverged": 1, "stopped": 2}
 #: Most control steps per block (the progress bar moves between blocks) and most numbers in one
 #: block's array of sensor noise (n vehicles x outputs x steps: 16 MiB of float64).
 BLOCK_STEPS = 1000
 BLOCK_NUMBERS = 2**21
 
-#: The argument of ``sim_fly``: (C type, name, meaning); the template declares the struct from it.
-FLIGHT = (
-    ("int", "n", "vehicles"),
-    ("int", "k0", "control steps flown before this block"),
-    ("int", "steps", "control steps in this block"),
-    ("int", "substeps", "plant steps per control step"),
-    ("int", "record_every", "control steps per record"),
-    ("int", "record0", "the record (numbered from the flight's start) in the first row of x_rec"),
-    ("unsigned", "flags", "the plant's events (sim_advance)"),
-    ("double", "dt", "plant step (s)"),
-    ("double", "rate", "controller rate (Hz)"),
-    ("double *", "x", "(n, NX) states, advanced in place"),
-    ("double *", "u", "(n, NU) inputs of the step (wind columns: the wind at its start, recorded)"),
-    ("const double *", "p", "(n, NP) parameters"),
-    ("double *", "y_true", "(n, NY) outputs h at the end of the last interval"),
-    ("double *", "y", "(n, NY) readings: held between a sensor's samples"),
-    ("const unsigned char *", "covered", "(NY,) channels a sensor reads; NULL: ideal sensors"),
-    ("const unsigned char *", "refresh", "(steps, NY) channel j takes a sample at step k"),
-    ("const double *", "bias", "(steps, n, NY) the sample's bias"),
-    ("const double *", "noise", "(steps, n, NY) the sample's white noise"),
-    ("const double *", "wind", "(steps * substeps, n, 3) wind (m/s, NED) per plant step; NULL: still air"),
-    ("const double *", "low", "(n, NCMD) command limits"),
-    ("const double *", "high", "(n, NCMD)"),
-    ("int", "controller", "FLY_OPEN_LOOP, FLY_PID or FLY_LQR"),
-    ("const double *", "own", "(n, OL_SIZE | CP_SIZE | LQ_SIZE) each vehicle's commands or controller parameters k"),
-    ("double *", "state", "(n, CPS_SIZE) the cascaded PID's memory z, updated in place"),
-    ("const double *", "reference", "(steps, n, NREF) setpoints of the axes not tabled; NULL: none"),
-    ("const unsigned char *", "referenced", "(steps, NREF) the reference has axis a at step k"),
-    ("const unsigned char *", "tabled", "(NREF,) axis a is a segment table, evaluated in C"),
-    ("const int *", "rows", "(NREF + 1,) axis a's table: rows rows[a] to rows[a + 1] - 1 of row_*"),
-    ("const double *", "initial", "(NREF,) a table's value before its first row"),
-    ("const double *", "row_t", "the tables' rows, axis after axis: the breakpoint times (s)"),
-    ("const double *", "row_v", "the values at the breakpoints"),
-    ("const double *", "row_s", "the slopes from the breakpoints on (per s)"),
-    ("const double *", "v_cutoff", "(n,) battery cut-off voltages; NULL: no battery"),
-    ("const double *", "t_cutoff", "(n,) time V_batt must stay below v_cutoff before the cut-off (s)"),
-    ("int *", "below", "(n,) the check (control step + 1) since which V_batt < v_cutoff; -1: not below"),
-    ("unsigned char *", "stopped", "(n,) motors off past the cut-off"),
-    ("double *", "ended", "(n,) time of each vehicle's cut-off"),
-    ("double *", "x_rec", "(records of the block, n, NX) recorded states"),
-    ("double *", "u_rec", "(records of the block, n, NU) recorded inputs"),
-    ("double *", "y_rec", "(records of the block, n, NY) recorded readings"),
-    ("int", "status", "out: FLY_FLYING, FLY_DIVERGED, FLY_STOPPED"),
-    ("int", "vehicle", "out: the first vehicle whose state stopped being finite"),
-    ("int", "cutoff_step", "out: the last step of the block at which batteries cut off (-1: none)"),
-    ("int", "cutoff_vehicle", "out: the first vehicle that cut off at it"),
-    ("double", "cutoff_voltage", "out: its V_batt then"),
-    ("int", "cutoff_empty", "out: 1 when its soc reached 0, 0 when its V_batt stayed low for t_cutoff"),
-)
 _CTYPES = {"int": ctypes.c_int, "unsigned": ctypes.c_uint, "double": ctypes.c_double}
 
 
 class _Flight(ctypes.Structure):
     _fields_ = [(name, ctypes.c_void_p if "*" in ctype else _CTYPES[ctype]) for ctype, name, _ in FLIGHT]
-
-
-# -- the model's side: which signal is which, and the array layouts ----------------------------------
-
-
-def _signal_sources(model: Model) -> dict[str, int]:
-    """Signal name -> index into the C's signal vector ``[x, y]``, with the precedence of the signals
-    of :func:`derive.sim.run.simulate`: the states, then the outputs (a reading replaces a state of
-    the same name)."""
-    sources = {name: i for i, name in enumerate(model.state_names)}
-    sources |= {name: model.nx + j for j, name in enumerate(model.output_names)}
-    return sources
-
-
-def _inputs(model: Model, name: str) -> list[str] | None:
-    """The generated controller ``name``'s inputs w as C expressions of the loop's signal vector
-    ``s``, the reference ``ref`` and its flags ``has`` (None when the model has no such controller:
-    the Python loop says why)."""
-    try:
-        system = control.generated_controller(model, name)
-    except ValueError:
-        return None
-    sources = _signal_sources(model)
-    out = []
-    for entry in system.names("w"):
-        if entry.startswith("has_"):
-            out.append(f"(has[REF_{entry[4:].upper()}] ? 1.0 : 0.0)")
-        elif entry.endswith("_ref"):
-            out.append(f"ref[REF_{entry[:-4].upper()}]")
-        else:
-            out.append(f"s[{sources[entry]}]")
-    return out
-
-
-def _sizes(model: Model, name: str) -> tuple[int, int]:
-    """(NK, NZ) of the generated controller ``name`` (1 for what it does not have: no zero-length arrays)."""
-    try:
-        system = control.generated_controller(model, name)
-    except ValueError:
-        return 1, 1
-    return len(system.params), max(len(system.states), 1)
-
-
-def _layouts(model: Model) -> dict[str, list[tuple[str, int]]]:
-    """Each controller's arrays per vehicle: (name, size) in order."""
-    ncmd = len(command_names(model))
-    (pid_k, pid_z), (lqr_k, _) = _sizes(model, CascadedPID.NAME), _sizes(model, LQR.NAME)
-    return {
-        "open_loop": [("commands", ncmd)],
-        "pid": [("k", pid_k)],
-        "pid_state": [("z", pid_z)],
-        "lqr": [("k", lqr_k)],
-    }
-
-
-#: The C's macro prefix of each layout (OL_COMMANDS, CP_K, CPS_Z, LQ_K).
-_PREFIXES = {"open_loop": "OL", "pid": "CP", "pid_state": "CPS", "lqr": "LQ"}
-
-
-def _offsets(layout: list[tuple[str, int]]) -> tuple[dict[str, int], int]:
-    offsets, at = {}, 0
-    for name, size in layout:
-        offsets[name] = at
-        at += size
-    return offsets, at
-
-
-def template_context(model: Model) -> dict:
-    """What ``templates/c/sim_control.c.j2`` needs beyond the driver's context, as plain data: the
-    model's commands and wind inputs, which signal each generated controller reads (:func:`_inputs`),
-    the arrays' layouts and the C's names for the numbers above."""
-    layouts = _layouts(model)
-    return {
-        "ncmd": len(command_names(model)),
-        "nrotors": model.nrotors,
-        "nref": len(REFERENCE_AXES),
-        "reference_axes": {axis: k for k, axis in enumerate(REFERENCE_AXES)},
-        "command_inputs": [model.input_index(name) for name in command_names(model)],
-        "wind_inputs": [
-            model.input_index(w) for w in ("wind_X", "wind_Y", "wind_Z") if w in model.input_names
-        ],
-        "throttle": control._is_throttle(command_names(model)),
-        "pid": _inputs(model, CascadedPID.NAME),
-        "lqr": _inputs(model, LQR.NAME),
-        "layouts": [
-            {
-                "prefix": _PREFIXES[kind],
-                "size": _offsets(layout)[1],
-                "fields": [[name.upper(), at] for name, at in _offsets(layout)[0].items()],
-            }
-            for kind, layout in layouts.items()
-        ],
-        "v_batt_output": model.output_names.index("V_batt") if "V_batt" in model.output_names else None,
-        "soc_state": model.index("soc") if "soc" in model.state_names else None,
-        "controllers": CONTROLLERS,
-        "status": STATUS,
-        "flight": [{"ctype": ctype, "name": name, "doc": doc} for ctype, name, doc in FLIGHT],
-    }
-
-
-def _pack(layout: list[tuple[str, int]], n: int, values: Mapping[str, object]) -> np.ndarray:
-    """Rows (n, size) of ``layout`` from ``values``: a scalar or a (width,) row for every vehicle, an
-    (n,) column of entries of width 1, or (n, ...) arrays of ``width`` numbers per vehicle."""
-    offsets, size = _offsets(layout)
-    out = np.zeros((n, size))
-    for name, width in layout:
-        value = np.asarray(values[name], dtype=float)
-        if value.ndim == 1 and width == 1:
-            value = value[:, None]
-        elif value.ndim > 1:
-            value = value.reshape(value.shape[0], width)
-        out[:, offsets[name] : offsets[name] + width] = value
-    return out
 
 
 # -- when the C loop applies ----------------------------------------------------------------------
@@ -274,7 +105,7 @@ def unsupported(plant: Plant, controller: object, wind: object = None, sensors: 
         )
     if kind is OpenLoop and callable(controller.commands):
         return "the OpenLoop's commands are a schedule (a callable), which only Python can evaluate"
-    if kind in (CascadedPID, LQR) and _inputs(plant.model, kind.NAME) is None:
+    if kind in (CascadedPID, LQR) and inputs(plant.model, kind.NAME) is None:
         return f"{plant.model.name} lacks a signal CascadedPID reads"
     if wind is not None and not (_fixed_wind(wind) and len(plant.wind_index) == 3):
         return "the wind is not a built-in profile (or the model has no wind inputs)"
@@ -310,13 +141,13 @@ def takes(engine: str, plant: Plant, controller: object, wind: object = None, se
 def _controller_arrays(
     controller: object, plant: Plant
 ) -> tuple[int, np.ndarray, np.ndarray]:
-    """(kind, own, state) of a controller after its reset: the arrays of :func:`_layouts`."""
-    layouts, n, none = _layouts(plant.model), plant.n, np.zeros(1)
+    """(kind, own, state) of a controller after its reset: the arrays of :func:`derive.sim.loop_layout.layouts`."""
+    arrays, n, none = layouts(plant.model), plant.n, np.zeros(1)
     if type(controller) is OpenLoop:
         commands = np.broadcast_to(
             np.asarray(controller.commands, dtype=float), (n, len(plant.command_names))
         )
-        return CONTROLLERS["open_loop"], _pack(layouts["open_loop"], n, {"commands": commands}), none
+        return CONTROLLERS["open_loop"], pack(arrays["open_loop"], n, {"commands": commands}), none
     if type(controller) is CascadedPID:
         return CONTROLLERS["pid"], np.ascontiguousarray(controller.k), np.ascontiguousarray(controller.z)
     return CONTROLLERS["lqr"], np.ascontiguousarray(controller.k), none

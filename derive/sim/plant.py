@@ -47,6 +47,7 @@ from derive.airframes import builtin_airframe
 from derive.catalog import default_airframe
 from derive.controllers import codegen as controller_codegen
 from derive.model import Model
+from derive.sim import loop_layout
 from derive.sim.errors import SimulationError
 
 __all__ = [
@@ -169,10 +170,8 @@ def _driver_sources(model: Model) -> dict[str, str]:
 
 
 def _control(model: Model) -> dict:
-    """The closed loop's template context (:func:`derive.sim.fast.template_context`)."""
-    from derive.sim import fast  # here: derive.sim.fast imports this module
-
-    return fast.template_context(model)
+    """The closed loop's template context (:func:`derive.sim.loop_layout.template_context`)."""
+    return loop_layout.template_context(model)
 
 
 def _compile(compiler: str, folder: Path, sources: list[str], library: Path) -> None:
