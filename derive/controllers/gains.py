@@ -62,6 +62,8 @@ class PIDGains:
     feed_forward : add the hover thrust m g to the altitude loop's output.
     max_tilt : the largest roll or pitch (rad) the position loop asks for.
     min_cos_tilt : the floor of cos(phi) cos(theta) in the tilt compensation (at most 1 / this).
+    desaturate : when rotors saturate, keep the moments and move the collective thrust (PX4's
+        airmode, :func:`derive.controllers.blocks.allocation`); False clips each rotor on its own.
     """
 
     altitude: Loop
@@ -77,6 +79,7 @@ class PIDGains:
     feed_forward: bool = True
     max_tilt: float = math.radians(30)
     min_cos_tilt: float = 0.5
+    desaturate: bool = True
 
     def __post_init__(self) -> None:
         if self.attitude_mode not in ATTITUDE_MODES:
@@ -90,6 +93,8 @@ class PIDGains:
             raise ValueError(message)  # noqa: TRY004 (see _positive)
         if not 0 < self.max_tilt < math.pi / 2:
             raise ValueError(f"PIDGains: max_tilt must lie in (0, pi/2) rad, got {shown(self.max_tilt)}")
+        if not isinstance(self.desaturate, bool):
+            raise ValueError(f"PIDGains: desaturate must be true or false, got {shown(self.desaturate)}")  # noqa: TRY004
         if not 0 < self.min_cos_tilt <= 1:
             raise ValueError(f"PIDGains: min_cos_tilt must lie in (0, 1], got {shown(self.min_cos_tilt)}")
 
@@ -124,7 +129,8 @@ DEFAULT_GAINS = PIDGains(
 #: roll and pitch one PID each on the angle, Kp 2, Ki 2, Kd 0.1 with D on the gyroscope; yaw a PI on
 #: the yaw rate, Kp 0.1, Ki 0.1. Read here as thrust in N and torques in N m. The tutorial has no
 #: position loop: that of :data:`DEFAULT_GAINS` is kept. Its output clamp is the thrust range
-#: [0, U1 at the speed limit], which every preset applies.
+#: [0, U1 at the speed limit], which every preset applies, and its motor commands are clipped each
+#: on its own (saturation blocks), so this preset does not desaturate.
 TUTORIAL_GAINS = replace(
     DEFAULT_GAINS,
     altitude=Loop(kp=5.8, ki=0.5, kd=2.0),
@@ -134,6 +140,7 @@ TUTORIAL_GAINS = replace(
     attitude_mode="angle",
     yaw_mode="rate",
     feed_forward=False,
+    desaturate=False,
 )
 
 PRESETS = {"default": DEFAULT_GAINS, "tutorial": TUTORIAL_GAINS}
@@ -149,5 +156,6 @@ def parameters(gains: PIDGains) -> dict[str, float]:
     out |= {
         "max_tilt": gains.max_tilt, "min_cos_tilt": gains.min_cos_tilt, "feed_forward": float(gains.feed_forward),
         "cascade": float(gains.attitude_mode == "cascade"), "yaw_angle": float(gains.yaw_mode == "angle"),
+        "desaturate": float(gains.desaturate),
     }  # fmt: skip
     return out

@@ -225,8 +225,8 @@ class CascadedPID:
 
     ``reset`` sets the generated controller's parameters from ``gains``
     (:func:`derive.controllers.gains.parameters`), the sample time ``1 / rate``, the plant's
-    rotor-speed limits (its commands' range; 0 and no top speed for duty-cycle commands), the ESC
-    current limit and the desaturation; ``update`` hands it the signals by name and the reference
+    rotor-speed limits (its commands' range; 0 and no top speed for duty-cycle commands) and the ESC
+    current limit; ``update`` hands it the signals by name and the reference
     with its ``has_<axis>`` flags. The C loop (:mod:`derive.sim.fast`) calls the same generated C.
 
     Parameters
@@ -235,20 +235,16 @@ class CascadedPID:
     rate : update rate (Hz); every loop uses dt = 1 / rate.
     current_limit : DC motors only: the ESCs' current limit (A per motor), applied with the measured
         rotor speeds; None for none. A flight from rest needs one: stalled motors draw tens of amperes.
-    desaturate : keep the moments before the collective thrust when rotors saturate (PX4's airmode;
-        :func:`derive.controllers.blocks.allocation`); False clips each rotor on its own.
     """
 
     NAME = "pid"
 
     def __init__(
-        self, gains: PIDGains = DEFAULT_GAINS, rate: float = 500.0, *, current_limit: float | None = None,
-        desaturate: bool = True,
-    ) -> None:  # fmt: skip
+        self, gains: PIDGains = DEFAULT_GAINS, rate: float = 500.0, *, current_limit: float | None = None
+    ) -> None:
         self.gains = gains
         self.rate = _positive("CascadedPID: rate", rate)
         self.current_limit = current_limit
-        self.desaturate = bool(desaturate)
         self._plant: PlantLike | None = None
 
     def reset(self, plant: PlantLike) -> None:
@@ -258,7 +254,6 @@ class CascadedPID:
         values = dict(zip(self.system.names("k"), self.system.defaults))
         values |= parameters(self.gains)
         values["dt"] = 1.0 / self.rate
-        values["desaturate"] = float(self.desaturate)
         if "current_limit" in values:
             values["current_limit"] = math.inf if self.current_limit is None else float(self.current_limit)
         k = np.tile(np.array([values[name] for name in self.system.names("k")]), (n, 1))
