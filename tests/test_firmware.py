@@ -1,29 +1,46 @@
-"""The generated float C in bare-metal firmware: a 1 kHz closed loop on a Cortex-M4F in QEMU.
+"""The generated float C in bare-metal firmware: the generated plant under the generated cascaded PID,
+a closed loop on a Cortex-M4F in QEMU.
 
 examples/firmware/flight.c flies every model (base and real-world, derive.catalog.ALL_MODELS) with
-rotor-speed inputs (FLOWN: all but the DC-motor models, which take duty cycles) through
-an altitude, a yaw and a roll step, in float on the QEMU machine mps2-an386 and in double on the host.
-The two logs must agree within a bound on float round-off growth:
+rotor-speed commands (FLOWN: all but the DC-motor models, whose controller reads the battery voltage and
+the measured rotor speeds) through an altitude, a yaw and a roll step: the plant's rk4 at 1 kHz, the
+controller's step at 500 Hz with its default gains, in float on the QEMU machine mps2-an386 and in double
+on the host. The simulator (derive.sim.run.simulate with derive.sim.control.CascadedPID: the same
+generated plant step and controller in double, the same rates, initial state, step references and wind,
+ideal sensors) flies the same scenario, and both logs are held to it.
 
-    |x_float(t_N) - x_double(t_N)| <= N u max|x| + 1 log unit
+The host's double log is the simulation rounded to the log's micro-units: within half a log unit.
 
-with u = 2**-24 (float unit round-off), N = 4000 steps and max|x| the largest magnitude of the
-quantity's kind over the run (positions in m, angles in rad; they share errors through the rotation).
-Each step rounds every state once as the RK4 increment is added (<= u |x|); the increment's own
-evaluation errors, a few hundred roundings of dt f, reach the same order when summed over the run.
-For the quantities the controller holds (the angles and the altitude Z) the stable closed loop keeps
-these from growing faster than linearly, so the worst case adds N of them. X and Y have no position
-feedback: a tilt error d_theta accelerates them by g d_theta, so over the run T they may also drift by
-g d_theta T^2 / 2, with d_theta the angles' bound. The log holds micro-units rounded to integers:
-1 unit between the builds. The measured deviation is far below these bounds (the largest: position
-steps smaller than half a float ulp of |Z| = 1.5 m are lost on the target, about 9 um in all).
+The firmware's float log is within a bound on float round-off (u = 2**-24, the float unit round-off;
+dt = 1 ms; N = 4000 steps; T = 4 s). Each term below is doubled: a step rounds a state a few times (the
+RK4 increment's addition and its own evaluation, the quaternion's renormalization), and the loop
+overshoots a little.
+
+* Each plant step rounds every state, by about u |x|: a disturbance of the rate of x of up to
+  u max|x| / dt. The closed loop holds the controlled quantities against it. For an angle a (roll,
+  pitch, yaw), the rate loop holds the body rate at kp_a times the angle error (the angle loop's P
+  gain, 1/s), so a rate disturbance v leaves an angle error of v / kp_a: u A / (dt kp_a), with A the
+  largest angle of the run (they share errors through the rotation). For the altitude, whose PD loop
+  acts on the height and the climb-rate state, a disturbance v of dZ/dt leaves kd v / kp (before the
+  slow integrator removes it), and one of the climb rate, u max|Z'| / dt, is a force m u max|Z'| / dt
+  against kp: u (max|Z| kd + m max|Z'|) / (dt kp) in all. The controller's own roundings, c u of a
+  command for a small count c, move an angle by c u (m g l / 4) / (kp_rate kp_a) and the height by
+  c u m g / kp, each under a hundredth of the terms above per unit of c: the doubling covers them.
+* X and Y have no position feedback (no X or Y reference): their roundings add up, N u max|X| from
+  the position and N^2 dt u max|X'| / 2 from the velocity, and a tilt error d_theta (the roll and pitch
+  bound) turns the thrust, about m g, sideways: g d_theta T^2 / 2 more. This worst case is far looser
+  than the controlled quantities'.
+* The maxima are the simulation's, over the run; the log holds micro-units rounded to integers: half a
+  log unit more.
 
 The real-world models (rotor-speed states with a motor lag, wind inputs, sensor outputs) are also checked
-against closed forms of their physics: hover speed, the lag's per-step factor and the drift in the wind.
+against closed forms of their physics and of the controller's declaration: hover speed, the altitude
+step's command at the altitude loop's output limit, the lag's per-step factor, the drift in the wind.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import subprocess
@@ -35,26 +52,33 @@ from conftest import REQUIRE_TOOLS, require_tool
 
 from derive import catalog, controllers, functions
 from derive.airframes import builtin_airframe
-from derive.catalog import ALL_MODELS, REAL_WORLD
+from derive.catalog import ALL_MODELS, REAL_WORLD, default_airframe
+from derive.sim.control import CascadedPID, generated_controller
+from derive.sim.plant import Plant
+from derive.sim.references import Pulses, Setpoints, Step
+from derive.sim.run import simulate
+from derive.sim.wind import ConstantWind
 
-#: The models flight.c flies: its controller commands rotor speeds through the inverse mixer, so the
-#: DC-motor models (duty-cycle inputs, no allocation) need a throttle controller of their own first.
+#: The models flight.c flies: its controller commands rotor speeds; the DC-motor models' controller reads
+#: the battery voltage and the measured rotor speeds, which flight.c does not feed.
 FLOWN = tuple(m for m in ALL_MODELS if catalog.build(m).rotor_commands is not None)
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "firmware"
 CORTEX_M4F = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 
-STEPS = 4000  # flight.c: FLIGHT_STEPS, 4 s at 1 kHz
-LOG_ROWS = STEPS // 50 + 1  # one row every 50 ms, both ends included
+# flight.c: the plant step, the controller's rate, the flight's length, the log's period and the
+# scenario: step indices and values of the references (NED: Z_ref = -altitude).
+DT, CONTROL_RATE, STEPS, LOG_EVERY = 1e-3, 500.0, 4000, 50
+ALT_STEP_AT, YAW_STEP_AT, ROLL_ON_AT, ROLL_OFF_AT = 500, 1000, 2000, 3000
+ALT_START, ALT_END, YAW_STEP, ROLL_STEP = 1.0, 1.5, 0.174532925, 0.174532925
+ALT_TOLERANCE = 0.01  # m: the final altitude error the firmware accepts
+WIND = (2.0, 0.0, 0.0)  # m/s, world X, Y, Z, constant: WIND_NORTH, WIND_EAST, WIND_DOWN of models with wind
+ROTOR_LOG_STEPS = 10  # real-world models: "# rotors" lines from the altitude step on
+LOG_ROWS = STEPS // LOG_EVERY + 1  # one row every 50 ms, both ends included
 UNIT_ROUNDOFF = 2.0**-24  # float
 LOG_UNIT = 1e-6  # the log's micro-units
-POSITIONS, ANGLES = slice(1, 4), slice(4, 7)  # log columns: t, X, Y, Z, phi, theta, psi
-# flight.c, for the real-world models: the altitude step at ALT_STEP_AT (ALT_START -> ALT_END) with the
-# altitude gain KP_ALT, the roll step at ROLL_ON_AT, and "# rotors" lines for ROTOR_LOG_STEPS steps.
-ALT_STEP_AT, ROLL_ON_AT, ROTOR_LOG_STEPS = 500, 2000, 10
-ALT_START, ALT_END, KP_ALT = 1.0, 1.5, 16.0
-DT = 1e-3
+COLUMNS = ("X", "Y", "Z", "phi", "theta", "psi")  # the log's, after t
 
 HEAP = {"malloc", "free", "calloc", "realloc", "sbrk"}
 HEAP |= {f"_{name}" for name in HEAP} | {f"_{name}_r" for name in HEAP}  # newlib's internal names
@@ -136,7 +160,7 @@ def build(build_folder) -> Path:
 
 @pytest.fixture(scope="module")
 def flights(build):
-    """Per model: (QEMU log, exit status, host log, host exit status, ELF), computed on first use."""
+    """Per model: (the QEMU run, the host build's run, the ELF), computed on first use."""
     cache = {}
 
     def flight(model: str):
@@ -149,6 +173,60 @@ def flights(build):
         return cache[model]
 
     return flight
+
+
+@functools.cache
+def simulated(model: str, wind: tuple[float, float, float]):
+    """flight.c's scenario in the simulator, in double: the generated plant's step at DT, the generated
+    cascaded PID at CONTROL_RATE with its default gains (and the plant's command range, as flight.c sets
+    it), from hover at ALT_START (the rotor states, where the model has them, at the square roots of the
+    weight's allocation) under the step references of flight.c, in a constant ``wind`` where the model
+    has wind inputs, with ideal sensors. The result, recorded at every controller sample."""
+    built = catalog.build(model)
+    p = np.array(builtin_airframe(default_airframe(model)).values_for(built.params))
+    plant = Plant(built, p, DT)
+    x0 = np.zeros(built.nx)
+    x0[built.index("Z")] = -ALT_START
+    if "qw" in built.state_names:
+        x0[built.index("qw")] = 1.0
+    if "Omega1" in built.state_names:
+        weight = p[built.param_names.index("m")] * p[built.param_names.index("g")]
+        hover = np.sqrt(plant.allocate(np.array([[weight, 0.0, 0.0, 0.0]]))[0])
+        x0[built.indices(*(f"Omega{i + 1}" for i in range(built.nrotors)))] = hover
+    reference = Setpoints({
+        "Z": Step(ALT_STEP_AT * DT, -ALT_END, initial=-ALT_START),
+        "phi": Pulses([(ROLL_ON_AT * DT, ROLL_OFF_AT * DT, ROLL_STEP)]),
+        "theta": 0.0,
+        "psi": Step(YAW_STEP_AT * DT, YAW_STEP),
+    })  # fmt: skip
+    air = ConstantWind(wind) if "wind_X" in built.input_names else None
+    return simulate(plant, x0, CascadedPID(rate=CONTROL_RATE), STEPS * DT, reference=reference, wind=air)
+
+
+def simulated_log(result) -> np.ndarray:
+    """The simulation at the log's times, in the log's columns (t, X, Y, Z, phi, theta, psi)."""
+    every = round(LOG_EVERY * DT * CONTROL_RATE)  # controller samples per log line
+    return np.column_stack([result.t, *(result.signal(c) for c in COLUMNS)])[::every]
+
+
+def float_bounds(model: str, result) -> dict[str, tuple[list[int], float]]:
+    """Log kind -> (log columns, bound on |float - double|), the bound of the module docstring."""
+    system = generated_controller(catalog.build(model), "pid")
+    gains = dict(zip(system.names("k"), system.defaults))
+    u, steps, duration = UNIT_ROUNDOFF, STEPS, STEPS * DT
+    top = {name: np.abs(result.signal(name)).max() for name in ("X", "Y", "Z", "X_dot", "Y_dot", "Z_dot")}
+    angles = max(np.abs(result.signal(a)).max() for a in ("phi", "theta", "psi"))
+    frame = builtin_airframe(default_airframe(model))
+    tilt = 2 * u * angles / (DT * min(gains["kp_roll"], gains["kp_pitch"]))
+    yaw = 2 * u * angles / (DT * gains["kp_yaw"])
+    altitude = 2 * u * (top["Z"] * gains["kd_altitude"] + frame["m"] * top["Z_dot"]) / (DT * gains["kp_altitude"])
+    half = LOG_UNIT / 2
+    bounds = {"roll, pitch (rad)": ([4, 5], tilt + half), "yaw (rad)": ([6], yaw + half), "Z (m)": ([3], altitude + half)}
+    for column, axis in ((1, "X"), (2, "Y")):
+        rounding = 2 * u * (steps * top[axis] + steps**2 * DT * top[f"{axis}_dot"] / 2)
+        drift = rounding + frame["g"] * tilt * duration**2 / 2
+        bounds[f"{axis} (m)"] = ([column], drift + half)
+    return bounds
 
 
 def test_firmware_builds_runs_in_qemu_and_exits_cleanly(build):
@@ -177,29 +255,36 @@ def test_failing_flight_status_comes_back_through_qemu_and_make(tmp_path):
 
 
 @pytest.mark.parametrize("model", FLOWN)
-def test_qemu_float_trajectory_matches_host_double(flights, model):
-    qemu, host, _ = flights(model)
-    assert qemu.returncode == 0 and host.returncode == 0, qemu.stdout + qemu.stderr + host.stdout
-    target, target_status = parse_log(qemu.stdout)
-    reference, reference_status = parse_log(host.stdout)
-    assert target_status == reference_status == 0
-    assert target.shape == reference.shape == (LOG_ROWS, 7)
-    np.testing.assert_array_equal(target[:, 0], reference[:, 0])
+def test_host_double_flight_is_the_simulation(flights, model):
+    """flight.c in double is the simulator's flight of the same scenario, rounded to the log's units."""
+    _, host, _ = flights(model)
+    assert host.returncode == 0, host.stdout + host.stderr
+    log, status = parse_log(host.stdout)
+    reference = simulated_log(simulated(model, WIND))
+    assert status == 0 and log.shape == reference.shape == (LOG_ROWS, 7)
+    np.testing.assert_allclose(log[:, 0], reference[:, 0], rtol=0, atol=1e-12)
+    deviation = np.abs(log[:, 1:] - reference[:, 1:]).max()
+    print(f"{model}: max |host - simulation| {deviation:.2e} (half a log unit: {LOG_UNIT / 2:.1e})")
+    assert deviation <= LOG_UNIT / 2 + 1e-9  # 1e-9: the two double builds' roundings, far below
 
-    def bound(cols):
-        return STEPS * UNIT_ROUNDOFF * np.abs(reference[:, cols]).max() + LOG_UNIT
 
-    angle_bound = bound(ANGLES)
-    duration, gravity = STEPS * 1e-3, 9.81
-    bounds = {
-        "angle (rad)": (ANGLES, angle_bound),
-        "altitude Z (m)": ([3], bound(POSITIONS)),
-        "horizontal X, Y (m)": ([1, 2], bound(POSITIONS) + gravity * angle_bound * duration**2 / 2),
-    }
-    for kind, (cols, tolerance) in bounds.items():
-        deviation = np.abs(target[:, cols] - reference[:, cols]).max()
-        print(f"{model} {kind}: max |float - double| {deviation:.1e}, bound {tolerance:.1e}")
-        assert deviation <= tolerance, f"{model} {kind}: {deviation:.3e} > {tolerance:.3e}"
+@pytest.mark.parametrize("model", FLOWN)
+def test_qemu_float_flight_matches_the_simulation(flights, model):
+    """The firmware's float flight against the simulator's double one, within the float bound of the
+    module docstring."""
+    qemu, _, _ = flights(model)
+    assert qemu.returncode == 0, qemu.stdout + qemu.stderr
+    log, status = parse_log(qemu.stdout)
+    result = simulated(model, WIND)
+    reference = simulated_log(result)
+    assert status == 0 and log.shape == reference.shape == (LOG_ROWS, 7)
+    np.testing.assert_allclose(log[:, 0], reference[:, 0], rtol=0, atol=1e-12)
+    if "wind_X" in catalog.build(model).input_names:
+        np.testing.assert_array_equal(parse_wind(qemu.stdout), WIND)  # the wind simulated
+    for kind, (columns, bound) in float_bounds(model, result).items():
+        deviation = np.abs(log[:, columns] - reference[:, columns]).max()
+        print(f"{model} {kind}: max |float - double| {deviation:.1e}, bound {bound:.1e}")
+        assert deviation <= bound, f"{model} {kind}: {deviation:.3e} > {bound:.3e}"
 
 
 def _symbols(path: Path) -> set[str]:
@@ -220,9 +305,9 @@ def test_linked_firmware_has_no_heap_and_no_software_double(build_folder, model)
     _make("firmware", f"MODEL={model}", f"FIRMWARE_BUILD={build}")
     elf = build / model / "flight.elf"
     symbols = _symbols(elf)
-    assert {f"{model}_f32_rk4", f"{model}_f32_allocate", "Reset_Handler"} <= symbols  # the right image
+    assert {f"{model}_f32_rk4", f"{model}_pid_f32_step", "Reset_Handler"} <= symbols  # the right image
     if model in REAL_WORLD:
-        assert f"{model}_f32_h" in symbols  # the rate loop reads the gyroscope
+        assert {f"{model}_f32_h", f"{model}_f32_allocate"} <= symbols  # the gyroscope; the hover start
     assert _forbidden(symbols) == []
 
 
@@ -275,17 +360,23 @@ def test_firmware_size_lists_code_and_stack_of_every_function(build):
 
 @pytest.mark.parametrize("model", tuple(m for m in REAL_WORLD if m in FLOWN))
 def test_real_world_firmware_flight_follows_closed_forms(flights, model):
-    """The real-world plant in the firmware log against closed forms from the airframe's parameters.
+    """The real-world plant under the generated controller in the firmware log against closed forms from
+    the airframe's parameters and the controller's default parameters.
 
-    Hover: the rotors start at, and hold, sqrt(m g / (4 b)), the speed at which they carry the weight.
-    The altitude step: the PD law commands the acceleration KP_ALT (ALT_END - ALT_START) upwards, so
-    from hover (Z' = 0, level) the command is sqrt(m (g + KP_ALT dh) / (4 b)).
+    Hover: the rotors start at, and hold, sqrt(m g / (4 b)), the speed at which they carry the weight
+    (level, at the altitude reference: every error is 0, and the controller asks for the feed-forward
+    m g alone).
+    The altitude step: the altitude loop's P term kp (ALT_END - ALT_START) is past its output limit, so
+    from hover (level, Z' = 0, no integral) the controller asks for m g plus that limit while the height
+    error stays large: every command logged is sqrt((m g + limit) / (4 b)).
     Motor lag: tau_m Omega' = Omega_cmd - Omega is linear with the command held over a step, so
     Omega(k+1) - cmd(k) = (Omega(k) - cmd(k)) exp(-dt / tau_m); RK4's factor 1 - h + h^2/2 - h^3/6 +
     h^4/24 (h = dt / tau_m = 0.08) differs from exp(-h) by h^5/120 = 3e-8.
     Wind: level with thrust along -Z the horizontal motion is m X'' = -A_x (X' - w), from rest
-    X(t) = w (t - T (1 - exp(-t / T))) with T = m / A_x, until the roll step tilts the thrust.
-    Altitude: the PD loop leaves no steady error (the drag only acts on the speed): ALT_END at the end.
+    X(t) = w (t - T (1 - exp(-t / T))) with T = m / A_x, until the roll step tilts the thrust (no X or
+    Y reference: the position loop is off).
+    Altitude: the altitude loop's integral removes the error the roll step left: within the firmware's
+    ALT_TOLERANCE at the end, and shrinking over the last half second.
     """
     qemu, _, _ = flights(model)
     assert qemu.returncode == 0, qemu.stdout + qemu.stderr
@@ -294,6 +385,8 @@ def test_real_world_firmware_flight_follows_closed_forms(flights, model):
     wind = parse_wind(qemu.stdout)
     frame = builtin_airframe()  # the airframe of the generated DEFAULT_PARAMS
     m, g, b, ax, tau = frame["m"], frame["g"], frame["b"], frame["Ax"], frame["tau_m"]
+    system = generated_controller(catalog.build(model), "pid")
+    k = dict(zip(system.names("k"), system.defaults))  # flight.c's: <model>_pid_f32_defaults
     assert status == 0 and wind[0] > 0 and wind[1] == wind[2] == 0  # a wind along X only, for the drift
     assert rotors.shape == (ROTOR_LOG_STEPS, 9)
     np.testing.assert_array_equal(rotors[:, 0], ALT_STEP_AT + np.arange(ROTOR_LOG_STEPS))
@@ -304,14 +397,17 @@ def test_real_world_firmware_flight_follows_closed_forms(flights, model):
     # 1e-6 rad/s at 225 rad/s.
     hover = np.sqrt(m * g / (4 * b))
     np.testing.assert_allclose(speeds[0], hover, rtol=1e-6)
-    step_command = np.sqrt(m * (g + KP_ALT * (ALT_END - ALT_START)) / (4 * b))
-    np.testing.assert_allclose(commands[0], step_command, rtol=1e-6)
+    limit = k["limit_altitude"]
+    assert k["kp_altitude"] * (ALT_END - ALT_START) > limit  # the step saturates the altitude loop
+    step_command = np.sqrt((m * g + limit) / (4 * b))
+    np.testing.assert_allclose(commands, step_command, rtol=1e-6)
     factor = (speeds[1:] - commands[:-1]) / (speeds[:-1] - commands[:-1])
     print(
         f"{model}: lag factor {factor.min():.7f} .. {factor.max():.7f}, exp(-dt/tau) {np.exp(-DT / tau):.7f}"
     )
     # atol 1e-5: a rotor speed near 300 rad/s is a float to 1.5e-5 rad/s, and |Omega - cmd| stays above
     # 35 rad/s over these steps (1e-6 relative); no lag would give 0, an Euler step 1 - h (3e-3 off).
+    assert np.abs(speeds - commands).min() > 35.0
     np.testing.assert_allclose(factor, np.exp(-DT / tau), atol=1e-5)
 
     t = log[:, 0]
@@ -321,6 +417,6 @@ def test_real_world_firmware_flight_follows_closed_forms(flights, model):
     deviation = np.abs(log[level, 1] - drift).max()
     print(f"{model}: X in the wind, max |log - closed form| {deviation:.1e} m (X(2 s) = {drift[-1]:.6f} m)")
     assert deviation < 10 * LOG_UNIT and np.abs(log[level, 2]).max() <= LOG_UNIT  # no wind along Y
-    altitude_error = abs(-log[-1, 3] - ALT_END)
-    print(f"{model}: final altitude error {altitude_error:.1e} m")
-    assert altitude_error < 1e-4  # 1/100 of the firmware's own ALT_TOLERANCE
+    error = np.abs(-log[t >= t[-1] - 0.5, 3] - ALT_END)
+    print(f"{model}: altitude error over the last 0.5 s {error[0]:.1e} .. {error[-1]:.1e} m")
+    assert error[-1] < ALT_TOLERANCE and (np.diff(error) < 0).all()

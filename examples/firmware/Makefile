@@ -1,5 +1,5 @@
-# The bare-metal flight example: the generated float C in a closed loop on a Cortex-M4F (the QEMU
-# machine mps2-an386), and the same loop in double on the host for comparison.
+# The bare-metal flight example: the generated float plant under the generated cascaded PID in a
+# closed loop on a Cortex-M4F (the QEMU machine mps2-an386), and the same loop in double on the host.
 #
 #   make -C examples/firmware [MODEL=quat_x] [BUILD=dir] [elf|run|host|size]
 #     elf   $(BUILD)/$(MODEL)/flight.elf (and .map): the firmware
@@ -16,8 +16,10 @@ BUILD ?= $(abspath $(HERE)../../build/firmware)
 # The generated sources, added the way a firmware project adds them.
 include $(abspath $(HERE)../../generated/c)/quadcopter_models.mk
 
-ifeq ($(filter $(MODEL),$(QUADCOPTER_MODELS)),)
-$(error MODEL=$(MODEL) is not one of: $(QUADCOPTER_MODELS))
+# The plants: the list names each model's controller (<model>_pid) too.
+PLANTS := $(filter-out %_pid,$(QUADCOPTER_MODELS))
+ifeq ($(filter $(MODEL),$(PLANTS)),)
+$(error MODEL=$(MODEL) is not one of: $(PLANTS))
 endif
 MODEL_UPPER := $(shell echo $(MODEL) | tr a-z A-Z)
 MODEL_DEFS  := -DMODEL=$(MODEL) -DMODEL_UPPER=$(MODEL_UPPER)
@@ -57,7 +59,8 @@ host: $(HOST)
 $(ELF): $(OUT)/flight.o $(OBJ)/startup.o $(OBJ)/semihosting.o $(GEN_OBJS) $(HERE)mps2_an386.ld
 	$(CROSS)gcc $(LDFLAGS) -Wl,-Map=$(@:.elf=.map) $(filter %.o,$^) -lm -o $@
 
-$(OUT)/flight.o: $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(MAKEFILE_LIST)
+$(OUT)/flight.o: $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(QUADCOPTER_MODELS_DIR)$(MODEL)_pid.h \
+                 $(MAKEFILE_LIST)
 	@mkdir -p $(@D)
 	$(CROSS)gcc $(CFLAGS) $(MODEL_DEFS) $(FLIGHT_CFLAGS) -c $< -o $@
 
@@ -69,7 +72,8 @@ $(OBJ)/%_f32.o: $(QUADCOPTER_MODELS_DIR)%_f32.c $(QUADCOPTER_MODELS_DIR)%.h $(MA
 	@mkdir -p $(@D)
 	$(CROSS)gcc $(CFLAGS) -c $< -o $@
 
-$(HOST): $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(MAKEFILE_LIST)
+$(HOST): $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).c $(QUADCOPTER_MODELS_DIR)$(MODEL)_pid.c \
+         $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(QUADCOPTER_MODELS_DIR)$(MODEL)_pid.h $(MAKEFILE_LIST)
 	@mkdir -p $(@D)
 	$(HOST_CC) $(HOST_CFLAGS) $(MODEL_DEFS) $(FLIGHT_CFLAGS) $(filter %.c,$^) -lm -o $@
 

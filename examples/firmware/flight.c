@@ -1,23 +1,33 @@
 /*
- * A closed-loop flight of a generated quadcopter plant, the loop a flight controller's
- * hardware-in-the-loop simulator runs. One source for both builds:
- *   firmware  float, calling <model>_f32_* (Cortex-M4F, QEMU mps2-an386, with startup.c)
- *   host      double, calling <model>_* (-DFLIGHT_DOUBLE), the reference the tests compare with
- * The model is chosen at build time: -DMODEL=table6_plus -DMODEL_UPPER=TABLE6_PLUS (the Makefile
- * derives both from MODEL). Every model works, base and real-world (*_real); the layout and the
- * options are read from its generated header.
+ * A closed-loop flight of a generated quadcopter plant under its generated cascaded PID, the loop
+ * a flight controller's hardware-in-the-loop simulator runs. One source for both builds:
+ *   firmware  float, calling <model>_f32_* and <model>_pid_f32_* (Cortex-M4F, QEMU mps2-an386,
+ *             with startup.c)
+ *   host      double, calling <model>_* and <model>_pid_* (-DFLIGHT_DOUBLE)
+ * The tests fly the same scenario in the simulator (derive.sim, in double) and compare both logs
+ * with it. The model is chosen at build time: -DMODEL=table6_plus -DMODEL_UPPER=TABLE6_PLUS (the
+ * Makefile derives both from MODEL). Every model with rotor-speed inputs works, base and real-world
+ * (*_real); the layout and the options are read from its generated headers.
  *
- * Plant:      <model>_rk4 steps of DT = 1 ms (1 kHz) with the inputs held over the step.
- * Controller: every step, PD on altitude and on roll, pitch and yaw -> U = [thrust (N), roll
- *             torque / l (N), pitch torque / l (N), yaw torque (N m)] -> <model>_allocate ->
- *             squared rotor speeds, clamped at 0, square-rooted.
+ * Plant:      <model>_rk4 steps of PLANT_DT = 1 ms (1 kHz) with the inputs held over the step.
+ * Controller: <model>_pid_step (derive/controllers/cascade.py) every CONTROL_EVERY = 2 plant steps
+ *             (500 Hz, the rate its default gains are tuned for), its commands held in between:
+ *             the gains of <model>_pid_defaults, the sample time k[dt] = 2 ms, and for models with
+ *             motor limits (the real-world ones: parameters Omega_min, Omega_max) the command range
+ *             Omega_low, Omega_high from the airframe; the base models keep the defaults, 0 and no
+ *             top speed, as their plant has no limit.
+ * Measurements: w by name, the position, velocity and attitude (Euler angles or the quaternion)
+ *             from the state; the body rates from the gyroscope of <model>_h where the model has
+ *             one (real-world models: gyro_x, gyro_y, gyro_z, the only outputs whose names the
+ *             controller reads), noise-free, at the state and the inputs of the last step; else
+ *             from the state (body rates, or the Euler rates of table6_* and nearhover_*).
  * Real-world models (rotor speeds are states Omega1..4 with a first-order lag):
- *             the controller's rotor speeds are the commands Omega*_cmd, the first inputs; the
- *             rotors start at hover speed; the wind inputs hold a constant wind (WIND_*, stated
- *             in the log header); the rate loop reads the gyroscope of <model>_h, not the state.
- * Scenario:   hover at 1 m altitude; at 0.5 s altitude step to 1.5 m; at 1 s yaw step to
- *             10 deg; at 2 s roll step to 10 deg, back to 0 at 3 s (the airframe accelerates
- *             sideways meanwhile); end at 4 s (FLIGHT_STEPS).
+ *             the commands are Omega*_cmd, the first inputs; the rotors start at hover speed; the
+ *             wind inputs hold a constant wind (WIND_*, stated in the log header).
+ * Scenario:   references Z, phi, theta and psi (has_Z, has_phi, has_theta, has_psi; no X or Y, so
+ *             the position loop is off and the airframe drifts sideways when tilted): hover at 1 m
+ *             altitude; at 0.5 s altitude step to 1.5 m; at 1 s yaw step to 10 deg; at 2 s roll
+ *             step to 10 deg, back to 0 at 3 s; end at 4 s (FLIGHT_STEPS).
  * Log:        every 50 ms one line "t_ms X Y Z phi theta psi", positions in um and angles in
  *             urad as integers (NED: Z is down, altitude is -Z; quat_* angles are the ZYX Euler
  *             angles of the quaternion). Integers need neither printf nor double arithmetic,
@@ -40,7 +50,8 @@
 #define STR_(a) #a
 #define STR(a) STR_(a)
 
-#include STR(MODEL.h)
+#define CONTROLLER_NAME CAT(MODEL, _pid)
+#include STR(CONTROLLER_NAME.h) /* includes the plant's header, MODEL.h */
 
 /* ---- precision: the one switch between the firmware and the host build ---- */
 
@@ -49,6 +60,7 @@ typedef double real;
 #define PRECISION "double"
 #define R(literal) literal
 #define PLANT(what) CAT(MODEL, CAT(_, what))
+#define CONTROLLER(what) CAT(MODEL, CAT(_pid_, what))
 #define DEFAULT_PARAMS CAT(MODEL_UPPER, _DEFAULT_PARAMS)
 #define SQRT sqrt
 #define COS cos
@@ -60,6 +72,7 @@ typedef float real;
 #define PRECISION "float"
 #define R(literal) CAT(literal, F)
 #define PLANT(what) CAT(MODEL, CAT(_f32_, what))
+#define CONTROLLER(what) CAT(MODEL, CAT(_pid_f32_, what))
 #define DEFAULT_PARAMS CAT(MODEL_UPPER, _DEFAULT_PARAMS_F32)
 #define SQRT sqrtf
 #define COS cosf
@@ -79,6 +92,13 @@ typedef float real;
 #define IU(input) CAT(MODEL_UPPER, CAT(_U_, input))
 #define IP(param) CAT(MODEL_UPPER, CAT(_P_, param))
 #define IY(output) CAT(MODEL_UPPER, CAT(_Y_, output))
+/* the controller's */
+#define NZ CAT(MODEL_UPPER, _PID_NZ)
+#define NW CAT(MODEL_UPPER, _PID_NW)
+#define NK CAT(MODEL_UPPER, _PID_NK)
+#define NCMD CAT(MODEL_UPPER, _PID_NCMD)
+#define IW(input) CAT(MODEL_UPPER, CAT(_PID_W_, input))
+#define IK(param) CAT(MODEL_UPPER, CAT(_PID_K_, param))
 
 /* In #if an identifier that is not a macro evaluates to 0 (C99 6.10.1) and none of these
  * indices is 0, so `#if IX(QW)` reads "the model has a state QW". (GYRO_Z follows GYRO_X and
@@ -88,17 +108,11 @@ typedef float real;
 #else
 #define ATTITUDE_QUATERNION 0 /* table6_*, nearhover_*, rigid_*: ZYX Euler angles */
 #endif
-#if IX(P)
-#define IX_ROLL_RATE IX(P) /* rigid_*, quat_*: body rates */
-#define IX_PITCH_RATE IX(Q)
-#define IX_YAW_RATE IX(R)
-#else
-#define IX_ROLL_RATE IX(PHI_DOT) /* table6_*, nearhover_*: Euler rates stand in for body rates */
-#define IX_PITCH_RATE IX(THETA_DOT)
-#define IX_YAW_RATE IX(PSI_DOT)
-#endif
 #if IU(THROTTLE2)
-#error "flight.c commands rotor speeds through <model>_allocate; a duty-cycle (DC motor) model needs a throttle controller"
+#error "flight.c feeds a rotor-speed controller; a DC-motor model's reads V_batt and the measured rotor speeds, and its hover needs the motor currents trimmed"
+#endif
+#if NCMD != NROTORS
+#error "flight.c expects one command per rotor, the plant's first inputs"
 #endif
 #if IX(OMEGA1)
 #define ROTOR_STATES 1 /* *_real: the first NROTORS inputs are commands, Omega1..4 lag them */
@@ -107,6 +121,11 @@ typedef float real;
 #endif
 #else
 #define ROTOR_STATES 0 /* the first NROTORS inputs are the rotor speeds themselves */
+#endif
+#if IP(OMEGA_MAX)
+#define MOTOR_LIMITS 1 /* parameters Omega_min, Omega_max: the plant clips its commands to them */
+#else
+#define MOTOR_LIMITS 0
 #endif
 #if IU(WIND_X)
 #define WIND 1 /* inputs wind_X, wind_Y, wind_Z (m/s, world frame) */
@@ -118,10 +137,16 @@ typedef float real;
 #else
 #define GYRO 0
 #endif
+/* w holds the measurements first, then the references from X_ref on: measure() below fills
+ * position, velocity, attitude and rates, so a controller that reads anything else stops here. */
+#if IW(X_REF) != 6 + (ATTITUDE_QUATERNION ? 4 : 3) + 3
+#error "the model's controller reads measurements flight.c does not feed"
+#endif
 
 /* ---- the flight ---- */
 
-#define DT R(0.001)       /* s, plant and controller step */
+#define PLANT_DT R(0.001)    /* s, plant step */
+#define CONTROL_EVERY 2L     /* plant steps per controller sample: 500 Hz */
 #ifndef FLIGHT_STEPS
 #define FLIGHT_STEPS 4000L /* 4 s */
 #endif
@@ -141,15 +166,6 @@ typedef float real;
 #define WIND_DOWN 0.0
 #define ROTOR_LOG_STEPS 10L /* real-world models: steps logged from the altitude step on */
 
-/* PD gains as (natural frequency, damping) pairs: kp = wn^2, kd = 2 zeta wn. */
-#define KP_ALT R(16.0) /* wn 4 rad/s, zeta 0.8 */
-#define KD_ALT R(6.4)
-#define KP_ATT R(225.0) /* wn 15 rad/s, zeta 0.8: roll and pitch */
-#define KD_ATT R(24.0)
-#define KP_YAW R(25.0) /* wn 5 rad/s, zeta 0.8 */
-#define KD_YAW R(8.0)
-#define MIN_TILT_COS R(0.5) /* thrust tilt compensation is capped at 60 deg */
-
 /* Pass criteria, checked at the end. */
 #define ALT_TOLERANCE R(0.01)        /* m, final altitude error */
 #define ANGLE_TOLERANCE R(0.00872665) /* rad (0.5 deg), final roll, pitch and yaw error */
@@ -163,83 +179,90 @@ enum flight_status {
     FLIGHT_ALTITUDE_OFF = 5, /* the altitude step was not followed */
 };
 
-/* Attitude and angular rates, whatever the model's state layout. */
-struct attitude {
-    real phi, theta, psi; /* rad, ZYX Euler angles */
-    real roll_rate, pitch_rate, yaw_rate; /* rad/s */
-    real tilt_cos; /* cos(phi) cos(theta): the share of thrust that points up */
+/* ZYX Euler angles (rad) of the state, whatever its attitude: for the log and the pass criteria. */
+struct angles {
+    real phi, theta, psi;
 };
 
-static struct attitude attitude_of(const real x[NX])
+static struct angles angles_of(const real x[NX])
 {
-    struct attitude a;
+    struct angles a;
 #if ATTITUDE_QUATERNION
     const real qw = x[IX(QW)], qx = x[IX(QX)], qy = x[IX(QY)], qz = x[IX(QZ)];
     const real sin_theta = R(2.0) * (qw * qy - qz * qx);
     a.phi = ATAN2(R(2.0) * (qw * qx + qy * qz), R(1.0) - R(2.0) * (qx * qx + qy * qy));
     a.theta = ASIN(sin_theta > R(1.0) ? R(1.0) : (sin_theta < -R(1.0) ? -R(1.0) : sin_theta));
     a.psi = ATAN2(R(2.0) * (qw * qz + qx * qy), R(1.0) - R(2.0) * (qy * qy + qz * qz));
-    a.tilt_cos = R(1.0) - R(2.0) * (qx * qx + qy * qy); /* R[2][2] of the rotation matrix */
 #else
     a.phi = x[IX(PHI)];
     a.theta = x[IX(THETA)];
     a.psi = x[IX(PSI)];
-    a.tilt_cos = COS(a.phi) * COS(a.theta);
 #endif
-    a.roll_rate = x[IX_ROLL_RATE];
-    a.pitch_rate = x[IX_PITCH_RATE];
-    a.yaw_rate = x[IX_YAW_RATE];
     return a;
 }
 
-/* The attitude the controller sees: the angles from the state; the rates from the gyroscope of
- * <model>_h where the model has one (real firmware closes its rate loop on the gyro), else from
- * the state. u: the inputs of the last step (h may read the wind). */
-static struct attitude sensed_attitude(const real x[NX], const real u[NU], const real p[NP])
+/* The controller's measurements, w's entries before the references, each by the name of the
+ * state or sensor output it is: the state's position, velocity and attitude (a real one would
+ * estimate them from motion capture and the accelerometer); the gyroscope of <model>_h where the
+ * model has one (real firmware closes its rate loop on the gyro), else the state's rates.
+ * u: the inputs of the last step (h may read the wind). */
+static void measure(const real x[NX], const real u[NU], const real p[NP], real w[NW])
 {
-    struct attitude a = attitude_of(x);
+    w[IW(X)] = x[IX(X)];
+    w[IW(Y)] = x[IX(Y)];
+    w[IW(Z)] = x[IX(Z)];
+    w[IW(X_DOT)] = x[IX(X_DOT)];
+    w[IW(Y_DOT)] = x[IX(Y_DOT)];
+    w[IW(Z_DOT)] = x[IX(Z_DOT)];
+#if ATTITUDE_QUATERNION
+    w[IW(QW)] = x[IX(QW)];
+    w[IW(QX)] = x[IX(QX)];
+    w[IW(QY)] = x[IX(QY)];
+    w[IW(QZ)] = x[IX(QZ)];
+#else
+    w[IW(PHI)] = x[IX(PHI)];
+    w[IW(THETA)] = x[IX(THETA)];
+    w[IW(PSI)] = x[IX(PSI)];
+#endif
 #if GYRO
     real y[NY];
     PLANT(h)(x, u, p, y);
-    a.roll_rate = y[IY(GYRO_X)];
-    a.pitch_rate = y[IY(GYRO_Y)];
-    a.yaw_rate = y[IY(GYRO_Z)];
+    w[IW(GYRO_X)] = y[IY(GYRO_X)];
+    w[IW(GYRO_Y)] = y[IY(GYRO_Y)];
+    w[IW(GYRO_Z)] = y[IY(GYRO_Z)];
 #else
     (void)u;
     (void)p;
+#if IX(P)
+    w[IW(P)] = x[IX(P)]; /* rigid_*, quat_*: body rates */
+    w[IW(Q)] = x[IX(Q)];
+    w[IW(R)] = x[IX(R)];
+#else
+    w[IW(PHI_DOT)] = x[IX(PHI_DOT)]; /* table6_*, nearhover_*: Euler rates stand in for body rates */
+    w[IW(THETA_DOT)] = x[IX(THETA_DOT)];
+    w[IW(PSI_DOT)] = x[IX(PSI_DOT)];
 #endif
-    return a;
+#endif
 }
 
-/* Rotor speeds omega[NROTORS] (rad/s) that produce U, by <model>_allocate. */
-static void rotor_speeds(const real U[4], const real p[NP], real omega[NROTORS])
+/* The references of the scenario at plant step s, w's entries from X_ref on: Z, phi, theta and psi
+ * are given (has_* = 1), X, Y and the yaw rate are not. */
+static void reference(long s, real w[NW])
 {
-    real omega_sq[NROTORS];
-    PLANT(allocate)(U, p, omega_sq);
-    for (int i = 0; i < NROTORS; ++i) {
-        omega[i] = omega_sq[i] > R(0.0) ? SQRT(omega_sq[i]) : R(0.0); /* unreachable U: clamp */
-    }
-}
-
-/* The controller for step k: rotor speeds omega[NROTORS] (rad/s; commands for real-world
- * models) from the state x and the sensed attitude a. The altitude and the climb rate come from
- * the state (a real one would estimate them from motion capture and the accelerometer). */
-static void control(long k, const real x[NX], const struct attitude *a, const real p[NP],
-                    real omega[NROTORS])
-{
-    const real altitude_ref = k < ALT_STEP_AT ? ALT_START : ALT_END;
-    const real phi_ref = (k >= ROLL_ON_AT && k < ROLL_OFF_AT) ? ROLL_STEP : R(0.0);
-    const real psi_ref = k < YAW_STEP_AT ? R(0.0) : YAW_STEP;
-
-    /* NED: Z_ddot = g - (U1 / m) tilt_cos, so this U1 gives the commanded Z acceleration. */
-    const real z_accel = KP_ALT * (-altitude_ref - x[IX(Z)]) - KD_ALT * x[IX(Z_DOT)];
-    const real tilt_cos = a->tilt_cos > MIN_TILT_COS ? a->tilt_cos : MIN_TILT_COS;
-    real U[4];
-    U[0] = p[IP(M)] * (p[IP(G)] - z_accel) / tilt_cos;
-    U[1] = p[IP(IXX)] * (KP_ATT * (phi_ref - a->phi) - KD_ATT * a->roll_rate) / p[IP(L)];
-    U[2] = p[IP(IYY)] * (KP_ATT * (R(0.0) - a->theta) - KD_ATT * a->pitch_rate) / p[IP(L)];
-    U[3] = p[IP(IZZ)] * (KP_YAW * (psi_ref - a->psi) - KD_YAW * a->yaw_rate);
-    rotor_speeds(U, p, omega);
+    w[IW(X_REF)] = R(0.0);
+    w[IW(Y_REF)] = R(0.0);
+    w[IW(Z_REF)] = s < ALT_STEP_AT ? -ALT_START : -ALT_END; /* NED: Z = -altitude */
+    w[IW(PHI_REF)] = (s >= ROLL_ON_AT && s < ROLL_OFF_AT) ? ROLL_STEP : R(0.0);
+    w[IW(THETA_REF)] = R(0.0);
+    w[IW(PSI_REF)] = s < YAW_STEP_AT ? R(0.0) : YAW_STEP;
+    w[IW(PSI_RATE_REF)] = R(0.0);
+    w[IW(HAS_X)] = R(0.0);
+    w[IW(HAS_Y)] = R(0.0);
+    w[IW(HAS_Z)] = R(1.0);
+    w[IW(HAS_PHI)] = R(1.0);
+    w[IW(HAS_THETA)] = R(1.0);
+    w[IW(HAS_PSI)] = R(1.0);
+    w[IW(HAS_PSI_RATE)] = R(0.0);
 }
 
 /* ---- output: integers only ---- */
@@ -283,10 +306,10 @@ static char *append_micro(char *out, real v)
 
 static void log_state(long k, const real x[NX])
 {
-    const struct attitude a = attitude_of(x);
+    const struct angles a = angles_of(x);
     const real values[6] = {x[IX(X)], x[IX(Y)], x[IX(Z)], a.phi, a.theta, a.psi};
     char line[128];
-    char *end = append_long(line, k); /* t in ms: DT is 1 ms */
+    char *end = append_long(line, k); /* t in ms: PLANT_DT is 1 ms */
     for (int i = 0; i < 6; ++i) {
         *end++ = ' ';
         end = append_micro(end, values[i]);
@@ -330,13 +353,16 @@ int main(void)
 #if ATTITUDE_QUATERNION
     x[IX(QW)] = R(1.0);
 #endif
-    /* The first NROTORS inputs are what the controller gives (rotor speeds or their commands);
+    /* The first NROTORS inputs are the controller's commands (rotor speeds or their commands);
      * the mixer and the dynamics read them there. */
     real u[NU] = {0};
 #if ROTOR_STATES
+    /* hover speed, commanded and reached: the square roots of the weight's allocation */
     const real weight[4] = {p[IP(M)] * p[IP(G)], R(0.0), R(0.0), R(0.0)};
-    rotor_speeds(weight, p, u); /* hover speed, commanded and reached */
+    real omega_sq[NROTORS];
+    PLANT(allocate)(weight, p, omega_sq);
     for (int i = 0; i < NROTORS; ++i) {
+        u[i] = SQRT(omega_sq[i]);
         x[IX(OMEGA1) + i] = u[i];
     }
 #endif
@@ -345,8 +371,16 @@ int main(void)
     u[IU(WIND_Y)] = R(WIND_EAST);
     u[IU(WIND_Z)] = R(WIND_DOWN);
 #endif
+    real z[NZ], k[NK], w[NW];
+    CONTROLLER(init)(z);
+    CONTROLLER(defaults)(k);
+    k[IK(DT)] = (real)CONTROL_EVERY * PLANT_DT;
+#if MOTOR_LIMITS
+    k[IK(OMEGA_LOW)] = p[IP(OMEGA_MIN)];
+    k[IK(OMEGA_HIGH)] = p[IP(OMEGA_MAX)];
+#endif
 
-    put("# flight " STR(MODEL) " " PRECISION ": dt 1 ms, log every 50 ms\n");
+    put("# flight " STR(MODEL) " " PRECISION ": dt 1 ms, " STR(MODEL) "_pid every 2 ms, log every 50 ms\n");
 #if WIND
     put("# wind " STR(WIND_NORTH) " " STR(WIND_EAST) " " STR(WIND_DOWN)
         " m/s (world X, Y, Z), constant\n");
@@ -357,31 +391,34 @@ int main(void)
     put("# t_ms X_um Y_um Z_um phi_urad theta_urad psi_urad\n");
     enum flight_status status = FLIGHT_OK;
     real peak_roll = R(0.0);
-    for (long k = 0;; ++k) {
-        if (k % LOG_EVERY == 0) {
-            log_state(k, x);
+    for (long s = 0;; ++s) {
+        if (s % LOG_EVERY == 0) {
+            log_state(s, x);
         }
         if (!finite_state(x)) {
             status = FLIGHT_NOT_FINITE;
             break;
         }
-        if (k == FLIGHT_STEPS) {
+        if (s == FLIGHT_STEPS) {
             break;
         }
-        const struct attitude sensed = sensed_attitude(x, u, p);
-        control(k, x, &sensed, p, u);
+        if (s % CONTROL_EVERY == 0) {
+            measure(x, u, p, w);
+            reference(s, w);
+            CONTROLLER(step)(z, w, k, p, z, u); /* z_next may be z; commands: u's first NCMD */
+        }
 #if ROTOR_STATES
-        if (k >= ALT_STEP_AT && k < ALT_STEP_AT + ROTOR_LOG_STEPS) {
-            log_rotors(k, x, u);
+        if (s >= ALT_STEP_AT && s < ALT_STEP_AT + ROTOR_LOG_STEPS) {
+            log_rotors(s, x, u);
         }
 #endif
-        PLANT(rk4)(x, u, p, DT, x); /* x_next may be x */
-        const real phi = attitude_of(x).phi;
+        PLANT(rk4)(x, u, p, PLANT_DT, x); /* x_next may be x */
+        const real phi = angles_of(x).phi;
         peak_roll = phi > peak_roll ? phi : peak_roll;
     }
 
     if (status == FLIGHT_OK) {
-        const struct attitude a = attitude_of(x);
+        const struct angles a = angles_of(x);
         if (!(FABS(-x[IX(Z)] - ALT_END) < ALT_TOLERANCE)) {
             status = FLIGHT_ALTITUDE_OFF;
         } else if (!(peak_roll > ROLL_REACHED * ROLL_STEP && FABS(a.phi) < ANGLE_TOLERANCE &&
