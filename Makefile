@@ -60,12 +60,13 @@ lint: $(STAMP)
 clean:
 	rm -rf build .pytest_cache
 
-# The bare-metal example (examples/firmware): the generated float C in a 1 kHz closed loop on a
-# Cortex-M4F in QEMU (mps2-an386). MODEL=<model> picks the plant (default table6_plus).
+# The bare-metal example (examples/firmware): the generated float plant (1 kHz) under the generated
+# cascaded PID (500 Hz) in a closed loop on a Cortex-M4F in QEMU (mps2-an386). MODEL=<model> picks the
+# model (default table6_plus).
 FIRMWARE_BUILD ?= build/firmware
 FIRMWARE_MAKE  := $(MAKE) --no-print-directory -C examples/firmware BUILD=$(abspath $(FIRMWARE_BUILD))
 
-.PHONY: firmware firmware-run firmware-size
+.PHONY: firmware firmware-run firmware-size firmware-insns
 
 firmware:
 	+@$(FIRMWARE_MAKE) elf
@@ -75,6 +76,12 @@ firmware-run:
 
 firmware-size:
 	+@$(FIRMWARE_MAKE) size
+
+# Instructions per call of the generated controller's step, the plant's step and the sensor model in
+# that loop, counted by QEMU over the whole flight (bench/mcu.py; make bench counts them too):
+# MODEL=<model> for one model (default table6_plus and quat_x_real), OPT=<level> (default -O2).
+firmware-insns: $(STAMP)
+	$(PY) -m bench.mcu $(MODEL) $(if $(OPT),--level=$(OPT)) --build $(abspath $(FIRMWARE_BUILD))/insns
 
 # Benchmarks (docs/benchmarks.md), separate from `make test`. SymForce, the optional group "bench" of
 # pyproject.toml, goes into its own .venv-bench so that .venv, which make derive and make test use,

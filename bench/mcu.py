@@ -17,12 +17,20 @@ are libgcc's software double-precision routines (the Cortex-M4F FPU is single pr
 given optimization level: the same own code per function, and its stack from gcc's
 ``-fstack-usage`` (the frame of the function itself) and ``-fcallgraph-info=su`` (which of the
 file's functions it calls, so that rk4's depth includes the f it calls).
+
+:func:`flight_instructions` counts what the firmware example's closed loop (examples/firmware:
+the generated plant under the generated cascaded PID) executes in QEMU, per call of the controller's
+step, the plant's step and the sensor model. ``python -m bench.mcu [MODEL ...]`` (``make
+firmware-insns``) prints it.
 """
 
 from __future__ import annotations
 
+import argparse
+import os
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import casadi as ca
@@ -31,7 +39,7 @@ from bench.sources import BENCHED, casadi_code, casadi_functions
 from derive.functions import Function, by_name
 from derive.model import Model
 
-__all__ = ["LEVELS", "MCU_FLAGS", "SECTIONS", "TARGET", "own_sizes", "sizes"]
+__all__ = ["FLIGHT_MODELS", "LEVELS", "MCU_FLAGS", "SECTIONS", "TARGET", "flight_instructions", "own_sizes", "sizes"]
 
 ROOT = Path(__file__).resolve().parent.parent
 MCU_FLAGS = ["-Os", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
@@ -253,3 +261,144 @@ def sizes(model: Model, out: Path, level: str = LEVELS[0]) -> dict:
     together, linked .text, externals."""
     out.mkdir(parents=True, exist_ok=True)
     return {"ours": _ours(model, out, level), "casadi": _casadi(model, out, level), "casadi_version": ca.__version__}
+
+
+# -- instructions per step of the firmware's closed loop (QEMU) ----------------------------------------
+
+#: The models whose firmware loop is counted: an Euler-angle base model, and the quaternion model with
+#: motor lag, wind and sensors (its controller reads the gyroscope of the generated ``h``).
+FLIGHT_MODELS = ("table6_plus", "quat_x_real")
+#: QEMU as ``make firmware-run`` starts it (examples/firmware/Makefile, QEMU_FLAGS), then one guest
+#: instruction per translation block (``-singlestep``) and a trace line before every block QEMU
+#: executes, unchained so that none is skipped (``-d exec,nochain``): one line per executed
+#: instruction, naming the ELF symbol its address lies in. QEMU counts instructions; it models no
+#: cycles (no pipeline, no flash wait states; DWT CYCCNT does not run).
+QEMU = ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor", "none",
+        "-semihosting-config", "enable=on,target=native"]  # fmt: skip
+TRACE = ["-singlestep", "-d", "exec,nochain"]
+FIRMWARE = ROOT / "examples" / "firmware"
+
+
+def _defined(objects: list[Path]) -> set[str]:
+    """The functions the objects define (clone suffixes dropped)."""
+    out = _run(["arm-none-eabi-nm", "--defined-only", *map(str, objects)])
+    return {p[2].split(".")[0] for p in (line.split() for line in out.splitlines()) if len(p) == 3 and p[1] in "tT"}
+
+
+def _owner(symbol: str, functions: dict[str, str]) -> str | None:
+    """The counted function ``symbol`` is, or is a static helper of (``<model>_f32_rk4_sincos``)."""
+    return next((f for f in functions if symbol == f or symbol.startswith(f + "_")), None)
+
+
+def _count(elf: Path, functions: dict[str, str], loop: set[str], timeout: float) -> tuple[str, int, dict, int, int]:
+    """Run ``elf`` under :data:`QEMU` with :data:`TRACE` and charge every executed instruction (see
+    :func:`flight_instructions`): (the console output, the exit status, per counted function the
+    instruction count of each call, the loop's own instructions, all instructions). The trace goes
+    through a pipe and is counted as it comes: a whole flight is some ten million lines."""
+    read, write = os.pipe()
+    command = [*QEMU, *TRACE, "-D", f"/dev/fd/{write}", "-kernel", str(elf)]
+    calls: dict[str, list[int]] = {f: [] for f in functions}
+    owners: dict[str, str | None] = {}
+    current, count, rest, total = None, 0, 0, 0
+    with subprocess.Popen(command, pass_fds=(write,), stdout=subprocess.PIPE, text=True) as qemu:
+        os.close(write)
+        with os.fdopen(read, encoding="ascii", errors="replace") as trace:
+            for line in trace:  # "Trace 0: 0x... [flags/pc/flags/flags] symbol"
+                symbol = line.rpartition("] ")[2].rstrip("\n").split(".")[0]  # a clone: its function
+                total += 1
+                if symbol not in owners:
+                    owners[symbol] = _owner(symbol, functions)
+                mine = owners[symbol]
+                if mine is not None and current is None:
+                    current, count = mine, 0
+                elif current is not None and symbol in loop:
+                    calls[current].append(count)
+                    current = None
+                if current is None:
+                    rest += 1
+                else:
+                    count += 1
+        console, _ = qemu.communicate(timeout=timeout)
+    return console, qemu.returncode, calls, rest, total
+
+
+def flight_instructions(name: str, build: Path, level: str = "-O2", timeout: float = 600.0) -> dict:
+    """Instructions the Cortex-M4F executes per call of the generated float functions in the firmware
+    example's closed loop (examples/firmware/flight.c: the 1 kHz plant under the controller at 500 Hz,
+    the whole 4 s scenario), counted by QEMU (:data:`TRACE`), with the code bytes of each function and
+    of the image.
+
+    The example is built by its Makefile at ``level`` into ``build``. Each instruction is charged to the
+    generated function whose call it is in: from the first instruction of ``<model>_pid_f32_step``,
+    ``<model>_f32_rk4`` (with its static helpers) or ``<model>_f32_h`` to the next instruction of the
+    example's own code (flight.c, startup.c, semihosting.c), so the library routines they call
+    (newlib's ``sinf``, ``fminf``, ...) count with them. What remains is the loop's own work (the
+    references, copying the measurements, the log, the checks). The flight must meet its targets
+    (exit status 0).
+    """
+    env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
+    make = ["make", "--no-print-directory", "-C", str(FIRMWARE), "elf", f"MODEL={name}", f"BUILD={build}", f"OPT={level}"]
+    result = subprocess.run(make, capture_output=True, text=True, env=env, check=False)
+    if result.returncode != 0:
+        raise RuntimeError(f"command failed: {' '.join(make)}\n{result.stdout}{result.stderr}")
+    elf = build / name / "flight.elf"
+    functions = {f"{name}_pid_f32_step": "controller step", f"{name}_f32_rk4": "plant step", f"{name}_f32_h": "sensors"}
+    loop = _defined([build / name / "flight.o", build / "obj" / "startup.o", build / "obj" / "semihosting.o"])
+    console, status, calls, rest, total = _count(elf, functions, loop, timeout)
+    if status != 0:
+        raise RuntimeError(f"{elf}: the flight exited with status {status}\n{console}")
+    code: dict[str, int] = {}
+    for line in _run(["arm-none-eabi-nm", "-S", "-t", "d", str(elf)]).splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2] in "tT":
+            owner = _owner(parts[3].split(".")[0], functions)
+            if owner is not None:
+                code[owner] = code.get(owner, 0) + int(parts[1])
+    per = {
+        function: {
+            "what": what, "calls": len(calls[function]), "mean": sum(calls[function]) / len(calls[function]),
+            "min": min(calls[function]), "max": max(calls[function]), "bytes": code[function],
+        }
+        for function, what in functions.items()
+        if calls[function]
+    }  # fmt: skip
+    version = _run([QEMU[0], "--version"]).splitlines()[0]
+    return {"level": level, "functions": per, "loop": rest, "total": total, "text": _text_size(elf), "qemu": version}
+
+
+def _flight_table(results: dict[str, dict]) -> str:
+    """The counts of :func:`flight_instructions` per model, as a plain-text table."""
+    rows = [("model, level, function", "calls", "instructions per call: mean", "min", "max", "code (bytes)")]
+    for name, r in results.items():
+        where = f"{name}, {r['level']}, "
+        for function, f in r["functions"].items():
+            rows.append((where + function, f["calls"], f"{f['mean']:.1f}", f["min"], f["max"], f["bytes"]))
+        rows.append((where + "the loop itself", "", r["loop"], "", "", ""))
+        rows.append((where + "the whole flight (.text)", "", r["total"], "", "", r["text"]))
+    widths = [max(len(str(row[i])) for row in rows) for i in range(len(rows[0]))]
+    return "\n".join(
+        " ".join(f"{cell!s:<{w}}" if i == 0 else f"{cell!s:>{w}}" for i, (cell, w) in enumerate(zip(row, widths)))
+        for row in rows
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bench.mcu [MODEL ...] [--level -O2] [--build DIR]``: :func:`flight_instructions`."""
+    summary = flight_instructions.__doc__.split("\n\n")[0]
+    parser = argparse.ArgumentParser(prog="python -m bench.mcu", description=" ".join(summary.split()))
+    parser.add_argument("models", nargs="*", default=list(FLIGHT_MODELS), help="default: %(default)s")
+    parser.add_argument("--level", default="-O2", help="optimization level of the firmware build")
+    parser.add_argument("--build", type=Path, default=ROOT / "build" / "bench" / "firmware", help="build folder")
+    args = parser.parse_args(argv)
+    folder = args.build / args.level.lstrip("-")
+    results = {name: flight_instructions(name, folder, args.level) for name in args.models}
+    print(_flight_table(results))
+    print(
+        f"{next(iter(results.values()))['qemu']}: instructions executed, not cycles (QEMU models none); code: "
+        "nm -S of flight.elf, the function and its static helpers, without the library routines it calls"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

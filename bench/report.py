@@ -358,6 +358,22 @@ def _real_world_context(results: dict) -> dict:
     }
 
 
+def _flight_context(results: dict) -> dict:
+    """The firmware loop's instructions per call (:func:`bench.mcu.flight_instructions`), where the run
+    counted them."""
+    flight = results.get("mcu_flight")
+    if not flight:
+        return {"flight": []}
+    rows = []
+    for name, r in flight.items():
+        for function, f in r["functions"].items():
+            rows.append((f"{name}, `{r['level']}`", f"`{function}` ({f['what']})", str(f["calls"]), f"**{f['mean']:.0f}**",
+                         str(f["min"]), str(f["max"]), str(f["bytes"])))  # fmt: skip
+        rows.append((f"{name}, `{r['level']}`", "the loop itself (references, log, checks)", "", str(r["loop"]), "", "", ""))
+        rows.append((f"{name}, `{r['level']}`", "the whole flight (.text of the image)", "", str(r["total"]), "", "", str(r["text"])))
+    return {"flight": rows, "flight_qemu": next(iter(flight.values()))["qemu"]}
+
+
 def _simulation_context(results: dict) -> dict:
     sim = results.get("simulation")
     if not sim:
@@ -545,6 +561,7 @@ def markdown(results: dict) -> str:
         ],
         "mcu_target": "`" + "` + `".join(results["mcu_target"]) + "`",
         **_real_world_context(results),
+        **_flight_context(results),
         **_simulation_context(results),
         **_step_context(results),
     }

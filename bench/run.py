@@ -16,7 +16,9 @@ harness is built under build/bench/ and every implementation of every benchmarke
 it); C timings, Python timings (per call and batches, CasADi's included), whole trajectories, the
 wall time of ``python -m derive generate``, op counts (the generated comments) and Cortex-M4F sizes are
 measured; then the real-world models (bench/realworld.py: ours only, every function each has, op
-counts, checked ns per call, Cortex-M4F bytes and stack at -Os and -O2); the raw numbers go to
+counts, checked ns per call, Cortex-M4F bytes and stack at -Os and -O2); where qemu-system-arm is
+installed, the instructions per call of the firmware example's closed loop (:func:`bench.mcu.flight_instructions`);
+the raw numbers go to
 build/bench/results.json and the report (bench/report.py, templates/bench/benchmarks.md.j2) to
 docs/benchmarks.md; the diagnosis of the missed targets (bench/diagnose.py: the floors, the
 instruction counts of the compiled code) to build/bench/diagnosis.md, and to stdout with
@@ -30,6 +32,7 @@ import json
 import os
 import platform
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -406,6 +409,9 @@ def run_all(args: argparse.Namespace) -> dict:
     results["mcu"] = results["mcu_levels"][mcu.LEVELS[0]]
     results["mcu_target"] = list(mcu.TARGET)
     print("bench: Cortex-M4F sizes done", flush=True)
+    if shutil.which(mcu.QEMU[0]):
+        results["mcu_flight"] = {name: mcu.flight_instructions(name, build / "firmware" / "O2") for name in mcu.FLIGHT_MODELS}
+        print("bench: Cortex-M4F firmware loop counted in QEMU", flush=True)
     section = time.perf_counter()
     results["real_world"] = {
         name: realworld.benchmark(name, build / "real", args.real_repeats, args.batch_ms, SEED)
