@@ -337,6 +337,7 @@ def flight_instructions(name: str, build: Path, level: str = "-O2", timeout: flo
     (exit status 0).
     """
     env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
+    build = Path(build).resolve()  # make runs in the example's folder (-C): a relative BUILD would land there
     make = ["make", "--no-print-directory", "-C", str(FIRMWARE), "elf", f"MODEL={name}", f"BUILD={build}", f"OPT={level}"]
     result = subprocess.run(make, capture_output=True, text=True, env=env, check=False)
     if result.returncode != 0:
