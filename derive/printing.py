@@ -309,7 +309,8 @@ class _PyPrinter(PythonCodePrinter):
     _print_sin = _print_cos = _print_tan = _print_asin = _print_atan2 = _print_floor = _print_Function
 
     def _extremum(self, expr: sp.Basic, builtin: str, ufunc: str) -> str:
-        """``min``/``max`` of scalars; numpy's element-wise ``minimum``/``maximum``, pairwise, for arrays."""
+        """``min``/``max`` of scalars; for arrays numpy's element-wise ``fmin``/``fmax``, pairwise: C99's
+        ``fmin``/``fmax``, which the C printer writes, so a NaN operand gives the other one in both."""
         args = [self._print(a) for a in expr.args]
         if self._module != "numpy":
             return f"{builtin}({', '.join(args)})"
@@ -319,10 +320,10 @@ class _PyPrinter(PythonCodePrinter):
         return text
 
     def _print_Min(self, expr: sp.Min) -> str:
-        return self._extremum(expr, "min", "minimum")
+        return self._extremum(expr, "min", "fmin")
 
     def _print_Max(self, expr: sp.Max) -> str:
-        return self._extremum(expr, "max", "maximum")
+        return self._extremum(expr, "max", "fmax")
 
     def _print_Abs(self, expr: sp.Abs) -> str:
         return f"abs({self._print(expr.args[0])})"

@@ -396,8 +396,9 @@ def test_per_vehicle_timers_end_both_loops_alike():
 
 def test_diverging_state_ends_both_the_same_way(monkeypatch):
     """Vehicle 1's height setpoint jumps to -1e308 m at 0.5 s: infinite thrust, and its state stops
-    being finite one step later; the C loop (in blocks of 7 steps) ends at the same step with the
-    same reason, NaN and inf where the Python loop has them."""
+    being finite one step later; the C loop (in blocks of 7 steps) ends it at the same step with the
+    same reason, NaN and inf where the Python loop has them. The other two fly on to the end, exactly
+    as they fly without it."""
     monkeypatch.setattr(fast, "BLOCK_STEPS", 7)
     name = "table6_x"
     plant = Plant(build(name), params_of(name, 3), 1e-3)
@@ -413,6 +414,13 @@ def test_diverging_state_ends_both_the_same_way(monkeypatch):
                                     reference=setpoints, record_rate=100.0, engine=engine))  # fmt: skip
     assert results[0].reason == "vehicle 1: the state stopped being finite at t = 0.502 s"
     assert_same(*results, exact=numpy_is_libm("cos"))
+    # vehicle 1 ended alone: the others flew to the end, as they fly without it
+    np.testing.assert_array_equal(results[0].ended, [2.0, 0.502, 2.0])
+    assert np.all(np.isfinite(results[0].x[:, [0, 2]])) and not np.all(np.isfinite(results[0].x[-1, 1]))
+    alone = simulate(Plant(build(name), params_of(name, 3)[[0, 2]], 1e-3), start_of(name, 3)[[0, 2]],
+                     CascadedPID(control.TUTORIAL_GAINS, RATE), 2.0, reference=lambda t: {"Z": -1.0, "psi": 0.1},
+                     record_rate=100.0, engine="c")  # fmt: skip
+    np.testing.assert_array_equal(results[0].x[:, [0, 2]], alone.x)
 
 
 def test_blocks_do_not_change_the_flight(monkeypatch):

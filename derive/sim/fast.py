@@ -293,6 +293,7 @@ def fly(
 
     reason = f"end of the flight at t = {samples / rate:g} s"
     bar, started, k0, planned, status = None, time.perf_counter(), 0, None, STATUS["flying"]
+    diverged = False
     if progress:  # asked for: from the start (the automatic one waits for the first block's time)
         from tqdm import tqdm
 
@@ -318,15 +319,15 @@ def fly(
             recorder.add(np.arange(first * record_every, (first + written) * record_every, record_every) / rate,
                          x_rec[:written], u_rec[:written], y_rec[:written])  # fmt: skip
         status = flight.status
-        if flight.cutoff_step >= 0:  # a stopped vehicle's timer stays as it was at its cut-off
+        if flight.cutoff_step >= 0 and not diverged:  # a stopped vehicle's timer stays as it was at its cut-off
             first = flight.cutoff_vehicle
             reason = cutoff_reason(
                 flight.cutoff_step + 1, int(below[first]), rate, flight.cutoff_voltage, float(v_cutoff[first]),
                 bool(flight.cutoff_empty),
             )  # fmt: skip
+        if flight.vehicle >= 0 and not diverged:  # the first divergence is the flight's reason
+            reason, diverged = diverged_reason(flight.vehicle, flight.diverged_step / rate), True
         k0 += done
-        if status == STATUS["diverged"]:
-            reason = diverged_reason(flight.vehicle, k0 / rate)
         if bar is not None:
             bar.update(done)
         elif progress is not False and status == STATUS["flying"] and k0 < samples:

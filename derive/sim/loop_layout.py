@@ -29,7 +29,8 @@ __all__ = [
 CONTROLLERS = {"open_loop": 0, "pid": 1, "lqr": 2}
 #: The reference axes the controllers read, in the order of the reference arrays.
 REFERENCE_AXES = references.AXES
-#: Outcome of a block: flown through, a state stopped being finite, every battery cut off.
+#: Outcome of a block: flown through, or every vehicle ended (its state stopped being finite, or its
+#: battery cut off): the last with a divergence in the block, or without.
 STATUS = {"flying": 0, "diverged": 1, "stopped": 2}
 #: The argument of ``sim_fly``: (C type, name, meaning); the template declares the struct from it.
 FLIGHT = (
@@ -74,7 +75,8 @@ FLIGHT = (
     ("double *", "u_rec", "(records of the block, n, NU) recorded inputs"),
     ("double *", "y_rec", "(records of the block, n, NY) recorded readings"),
     ("int", "status", "out: FLY_FLYING, FLY_DIVERGED, FLY_STOPPED"),
-    ("int", "vehicle", "out: the first vehicle whose state stopped being finite"),
+    ("int", "vehicle", "out: the first vehicle whose state stopped being finite in this block (-1: none)"),
+    ("int", "diverged_step", "out: the check (control step + 1) at which it did"),
     ("int", "cutoff_step", "out: the last step of the block at which batteries cut off (-1: none)"),
     ("int", "cutoff_vehicle", "out: the first vehicle that cut off at it"),
     ("double", "cutoff_voltage", "out: its V_batt then"),

@@ -11,9 +11,11 @@ hold). At each control instant ``t_k``:
    the wind profile fills the wind inputs at every plant step, and the compiled plant advances to
    ``t_{k+1}`` in one call, with the ground and the angle wrapping applied after every step.
 
-The flight ends at the scenario's duration, at a battery cut-off (the rule of :mod:`derive.sim.flight`,
-which this loop and the C loop share), or when a state stops being finite; :attr:`Result.reason`
-says which.
+Each vehicle ends alone: at a battery cut-off (the rule of :mod:`derive.sim.flight`, which this
+loop and the C loop share) or when its state stops being finite (its record is not finite from
+there on); the others fly on. The flight ends at the scenario's duration or when every vehicle has
+ended; :attr:`Result.reason` says why (a divergence first, else the last cut-off), and
+:attr:`Result.ended` when each vehicle ended.
 """
 
 from __future__ import annotations
@@ -114,7 +116,7 @@ def simulate(
     held = np.empty((n, len(commands)))
     advance = plant.bind(x, wind_steps if wind is not None else u, y_true, substeps)
     reason = f"end of the flight at t = {samples / controller.rate:g} s"
-    bar, started, t_now = None, time.perf_counter(), 0.0
+    bar, started, t_now, diverged = None, time.perf_counter(), 0.0, False
     for k in range(samples):
         t = k / controller.rate
         y[:] = sensors.sample(t, y_true) if sensors is not None else y_true
@@ -132,25 +134,26 @@ def simulate(
             u[:, plant.wind_index] = wind_steps[0][:, plant.wind_index]  # recorded: the wind at t
         if k % record_every == 0:
             recorder.add(np.array([t]), x[None], u[None], y[None])
-        diverged = advance()
         t_now = (k + 1) / controller.rate
-        if diverged:
-            bad = int(np.flatnonzero(~np.all(np.isfinite(x), axis=1))[0])
-            reason = diverged_reason(bad, t_now)
-            ended[np.isnan(ended)] = t_now
-            break
+        if advance():  # a vehicle whose state stopped being finite ends there; the others fly on
+            bad = ~np.all(np.isfinite(x), axis=1) & np.isnan(ended)
+            if bad.any() and not diverged:
+                reason = diverged_reason(int(np.flatnonzero(bad)[0]), t_now)
+            diverged = diverged or bool(bad.any())
+            ended[bad] = t_now
         if cutoff is not None:
             cut, empty = check_battery(cutoff, k + 1, controller.rate, x, y_true, stopped, below)
             if cut.any():
                 ended[cut] = t_now
                 stopped |= cut
                 first = int(np.flatnonzero(cut)[0])
-                reason = cutoff_reason(
-                    k + 1, int(below[first]), controller.rate, float(y_true[first, cutoff.v_batt]),
-                    float(cutoff.v_cutoff[first]), bool(empty[first]),
-                )  # fmt: skip
-                if stopped.all():
-                    break
+                if not diverged:  # a divergence is what the flight's reason tells first
+                    reason = cutoff_reason(
+                        k + 1, int(below[first]), controller.rate, float(y_true[first, cutoff.v_batt]),
+                        float(cutoff.v_cutoff[first]), bool(empty[first]),
+                    )  # fmt: skip
+        if not np.isnan(ended).any():  # every vehicle ended
+            break
         if bar is not None:
             bar.update(1)
         elif progress is not False and k == min(samples - 1, 200):
