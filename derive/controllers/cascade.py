@@ -32,10 +32,10 @@ import math
 import sympy as sp
 
 from derive.controllers import blocks
-from derive.controllers.system import DiscreteSystem, Part, clip, wrap_angle
+from derive.controllers.system import DiscreteSystem, Part, clip, reference_inputs, wrap_angle
 from derive.model import Model, Quantity, symbol
 
-__all__ = ["LOOPS", "RATE_SOURCES", "REFERENCE_AXES", "cascaded_pid", "command_names"]
+__all__ = ["LOOPS", "RATE_SOURCES", "REFERENCE_AXES", "cascaded_pid", "command_names", "is_throttle"]
 
 #: Where the controller reads the body rates, in order of preference: the gyroscope (models with
 #: the ``imu`` option), the body-rate states, the Euler-rate states (``table6``, ``nearhover``).
@@ -54,6 +54,8 @@ LOOPS = (
     ("position", "position", "m/s^2", "m"),
     ("position_y", "position", "m/s^2", "m"),
 )
+#: Each reference axis's unit.
+_REFERENCE_UNITS = {"X": "m", "Y": "m", "Z": "m", "phi": "rad", "theta": "rad", "psi": "rad", "psi_rate": "rad/s"}
 _QUATERNION = ("qw", "qx", "qy", "qz")
 _EULER = ("phi", "theta", "psi")
 
@@ -61,6 +63,11 @@ _EULER = ("phi", "theta", "psi")
 def command_names(model: Model) -> tuple[str, ...]:
     """The inputs a controller sets: every input except the wind (a disturbance the simulation feeds)."""
     return tuple(name for name in model.input_names if not name.startswith("wind_"))
+
+
+def is_throttle(names) -> bool:
+    """True when the commands ``names`` are ESC duty cycles (``throttle1..``, the ``dc`` option), not speeds."""
+    return bool(names) and all(name.startswith("throttle") for name in names)
 
 
 def _signals(model: Model, part: Part) -> tuple[list[Quantity], dict[str, sp.Expr], Part]:
@@ -84,14 +91,6 @@ def _signals(model: Model, part: Part) -> tuple[list[Quantity], dict[str, sp.Exp
     return inputs, values, part
 
 
-def _references() -> tuple[list[Quantity], dict[str, sp.Expr], dict[str, sp.Basic]]:
-    units = {"X": "m", "Y": "m", "Z": "m", "phi": "rad", "theta": "rad", "psi": "rad", "psi_rate": "rad/s"}
-    values = [Quantity(f"{a}_ref", units[a], f"reference {a}") for a in REFERENCE_AXES]
-    flags = [Quantity(f"has_{a}", "1", f"1 when the reference sets {a}") for a in REFERENCE_AXES]
-    given = {a: symbol(f"has_{a}") > sp.Rational(1, 2) for a in REFERENCE_AXES}
-    return values + flags, {a: symbol(f"{a}_ref") for a in REFERENCE_AXES}, given
-
-
 def _setting(name: str, unit: str, description: str, default: float) -> tuple[Quantity, float]:
     return Quantity(name, unit, description), default
 
@@ -100,7 +99,7 @@ def cascaded_pid(model: Model, defaults: dict[str, float] | None = None) -> Disc
     """The cascaded PID of ``model`` (see the module docstring); ``defaults`` sets parameters' defaults by name."""
     defaults = dict(defaults or {})
     inputs, s, part = _signals(model, Part())
-    ref_inputs, ref, given = _references()
+    ref_inputs, ref, given = reference_inputs(_REFERENCE_UNITS)
     settings = [
         _setting("dt", "s", "sample time", 0.002),
         _setting("max_tilt", "rad", "largest roll or pitch setpoint of the position loop", math.radians(30)),
@@ -176,7 +175,7 @@ def cascaded_pid(model: Model, defaults: dict[str, float] | None = None) -> Disc
         speeds.append(speed)
     names = command_names(model)
     commands: list[sp.Expr] = speeds
-    if all(name.startswith("throttle") for name in names):
+    if is_throttle(names):
         extra, commands, part = _duties(model, speeds, settings, part)
         inputs += extra
     elif len(names) != len(speeds):

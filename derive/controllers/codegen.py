@@ -60,7 +60,7 @@ def kernel(system: DiscreteSystem) -> Kernel:
     order: list[sp.Symbol] = []
     placed: set[sp.Symbol] = set()
 
-    def place(s: sp.Symbol) -> None:  # everything it reads first (no recursion limit: the graph is shallow)
+    def place(s: sp.Symbol) -> None:  # everything it reads first, by an explicit stack (no recursion)
         stack = [(s, False)]
         while stack:
             item, ready = stack.pop()

@@ -22,8 +22,8 @@ from __future__ import annotations
 import sympy as sp
 
 from derive.controllers.blocks import euler_from_quaternion
-from derive.controllers.cascade import command_names
-from derive.controllers.system import DiscreteSystem, Part, clip, wrap_angle
+from derive.controllers.cascade import command_names, is_throttle
+from derive.controllers.system import DiscreteSystem, Part, clip, reference_inputs, wrap_angle
 from derive.model import Model, Quantity
 
 __all__ = ["DROPPED_STATES", "ROTATION_VECTOR", "lqr", "reduced_names"]
@@ -57,11 +57,10 @@ def lqr(model: Model) -> DiscreteSystem:
     commands = command_names(model)
     coordinates = reduced_names(model)
     inputs = list(model.states)
-    refs = [Quantity(f"{a}_ref", "rad" if a == "psi" else "m", f"reference {a}") for a in _AXES]
-    flags = [Quantity(f"has_{a}", "1", f"1 when the reference sets {a}") for a in _AXES]
-    inputs += refs + flags
+    references, _, given = reference_inputs({a: "rad" if a == "psi" else "m" for a in _AXES})
+    inputs += references
     voltage = None
-    if "V_batt" in model.output_names and all(c.startswith("throttle") for c in commands):
+    if "V_batt" in model.output_names and is_throttle(commands):
         voltage = next(q for q in model.outputs if q.name == "V_batt")
         inputs.append(voltage)
     params: list[tuple[Quantity, float]] = []
@@ -76,7 +75,6 @@ def lqr(model: Model) -> DiscreteSystem:
         params.append((Quantity("V0", "V", "the design's battery voltage (0: no scaling)"), 0.0))
     k = {q.name: q.symbol for q, _ in params}
     w = {q.name: q.symbol for q in inputs}
-    given = {a: w[f"has_{a}"] > sp.Rational(1, 2) for a in _AXES}
     part = Part(inputs=tuple(inputs), params=tuple(q for q, _ in params), defaults=tuple(v for _, v in params))
 
     target = {name: k[f"ref_{name}"] for name in states}

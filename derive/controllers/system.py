@@ -26,7 +26,7 @@ import sympy as sp
 
 from derive.model import Quantity, symbol
 
-__all__ = ["ARRAYS", "DiscreteSystem", "Part", "clip", "wrap_angle"]
+__all__ = ["ARRAYS", "DiscreteSystem", "Part", "clip", "input_source", "reference_inputs", "wrap_angle"]
 
 #: The arrays of a controller's step, in call order: memory, inputs, parameters, the plant's
 #: parameters; then the results, the next memory and the commands.
@@ -42,6 +42,27 @@ def wrap_angle(angle: sp.Expr) -> sp.Expr:
     """``angle`` wrapped to [-pi, pi): ``a - 2 pi floor((a + pi) / (2 pi))``, the floored remainder
     (C's fmod truncates, so it is not used)."""
     return angle - 2 * sp.pi * sp.floor((angle + sp.pi) / (2 * sp.pi))
+
+
+def reference_inputs(units: Mapping[str, str]) -> tuple[list[Quantity], dict[str, sp.Symbol], dict[str, sp.Basic]]:
+    """The inputs a controller reads a reference by, for each axis of ``units`` (axis -> unit): its value
+    ``<axis>_ref`` and its flag ``has_<axis>`` (1 when the reference sets the axis, else 0), values first;
+    and, by axis, the value's symbol and the condition that the flag is set. :func:`input_source`
+    reads the names back."""
+    values = [Quantity(f"{a}_ref", unit, f"reference {a}") for a, unit in units.items()]
+    flags = [Quantity(f"has_{a}", "1", f"1 when the reference sets {a}") for a in units]
+    given = {a: symbol(f"has_{a}") > sp.Rational(1, 2) for a in units}
+    return values + flags, {a: symbol(f"{a}_ref") for a in units}, given
+
+
+def input_source(name: str) -> tuple[str, str]:
+    """Where a controller's input comes from: ``("flag", axis)`` for ``has_<axis>``, ``("reference", axis)``
+    for ``<axis>_ref`` (:func:`reference_inputs`), ``("signal", name)`` for a measurement."""
+    if name.startswith("has_"):
+        return "flag", name[4:]
+    if name.endswith("_ref"):
+        return "reference", name[:-4]
+    return "signal", name
 
 
 @dataclass(frozen=True)

@@ -42,14 +42,16 @@ import sympy as sp
 
 from derive import analysis, casadi_backend
 from derive.controllers import blocks
+from derive.controllers.cascade import RATE_SOURCES, command_names, is_throttle
 from derive.controllers.codegen import numpy_module
 from derive.controllers.gains import DEFAULT_GAINS, PRESETS, TUTORIAL_GAINS, Loop, PIDGains, parameters
 from derive.controllers.lqr import DROPPED_STATES, ROTATION_VECTOR, reduced_names
+from derive.controllers.system import input_source
 from derive.model import Model
 from derive.options import LIPO_OCV
 from derive.sim.config import table_type
 from derive.sim.loop_layout import controller as generated_controller
-from derive.sim.plant import command_names, parameter_matrix
+from derive.sim.plant import parameter_matrix
 from derive.wording import did_you_mean, shown
 
 __all__ = [
@@ -74,17 +76,12 @@ __all__ = [
     "from_config",
     "hover_point",
     "lqr_design",
-    "measured_rates",
     "reduced_linearization",
 ]
 
 Signals = Mapping[str, np.ndarray]
 Reference = Mapping[str, "np.ndarray | float"]
 
-#: Where a controller reads the body rates, in order of preference: the gyroscope (models with the
-#: ``imu`` option), the body-rate states, the Euler-rate states (``table6``, ``nearhover``, which use
-#: them as body rates).
-RATE_SOURCES = (("gyro_x", "gyro_y", "gyro_z"), ("p", "q", "r"), ("phi_dot", "theta_dot", "psi_dot"))
 
 
 # -- the interface ----------------------------------------------------------------------------
@@ -133,22 +130,9 @@ def _command_indices(model: Model) -> list[int]:
     return [model.input_index(name) for name in command_names(model)]
 
 
-def _is_throttle(names: Sequence[str]) -> bool:
-    """True when the commands are ESC duty cycles (``throttle1..``, the ``dc`` option), not speeds."""
-    return bool(names) and all(name.startswith("throttle") for name in names)
-
-
 def _column(values: Mapping[str, object], name: str, n: int) -> np.ndarray:
     """``values[name]`` as an (n,) float array (a scalar is broadcast)."""
     return np.broadcast_to(np.asarray(values[name], dtype=float), (n,))
-
-
-def measured_rates(signals: Signals, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Body rates (roll, pitch, yaw; rad/s) from the first complete triple of :data:`RATE_SOURCES`."""
-    for names in RATE_SOURCES:
-        if all(name in signals for name in names):
-            return tuple(_column(signals, name, n) for name in names)  # type: ignore[return-value]
-    raise KeyError(f"no body rates among the signals: give one of {RATE_SOURCES}")
 
 
 # A wrong type in a scenario file is a wrong value of that file: every problem of a table is a
@@ -257,7 +241,7 @@ class CascadedPID:
         if "current_limit" in values:
             values["current_limit"] = math.inf if self.current_limit is None else float(self.current_limit)
         k = np.tile(np.array([values[name] for name in self.system.names("k")]), (n, 1))
-        if not _is_throttle(plant.command_names):
+        if not is_throttle(plant.command_names):
             k[:, self.system.index("k", "Omega_low")] = np.maximum(np.asarray(plant.command_low, dtype=float)[:, 0], 0.0)
             k[:, self.system.index("k", "Omega_high")] = np.asarray(plant.command_high, dtype=float)[:, 0]
         self._plant, self._n = plant, n
@@ -294,15 +278,15 @@ def controller_inputs(system, signals: Signals, reference: Reference, n: int) ->
     ``<axis>_ref`` (0 where not given) and its flag ``has_<axis>``."""
     rows = []
     for name in system.names("w"):
-        if name.startswith("has_"):
-            rows.append(np.full(n, 1.0 if name[4:] in reference else 0.0))
-        elif name.endswith("_ref"):
-            axis = name[:-4]
-            rows.append(_column(reference, axis, n) if axis in reference else np.zeros(n))
-        elif name in signals:
-            rows.append(_column(signals, name, n))
+        kind, key = input_source(name)
+        if kind == "flag":
+            rows.append(np.full(n, 1.0 if key in reference else 0.0))
+        elif kind == "reference":
+            rows.append(_column(reference, key, n) if key in reference else np.zeros(n))
+        elif key in signals:
+            rows.append(_column(signals, key, n))
         else:
-            raise KeyError(f"{system.prefix}: the signals have no {name!r}")
+            raise KeyError(f"{system.prefix}: the signals have no {key!r}")
     return np.array(rows)
 
 
@@ -471,7 +455,7 @@ def _hover_guess(
         speeds[rotor.index(model.state_names[i])] if model.state_names[i] in rotor else 0.0 for i in extra
     ]
     names = command_names(model)
-    if _is_throttle(names):
+    if is_throttle(names):
         voltage = values["n_cells"] * _FULL_CELL_VOLTAGE
         if "V_batt" in model.output_names:  # the open-circuit voltage: no current at zero duty
             x = base.copy()
@@ -698,7 +682,7 @@ class LQR:
             np.asarray(plant.command_high, dtype=float),
         )
         self._voltage = None
-        if _is_throttle(plant.command_names):
+        if is_throttle(plant.command_names):
             if "V_batt" in model.output_names:
                 fns = casadi_backend.functions(model, compiled=False)
                 y = np.asarray(fns["h"](reduced.x0, reduced.u0, plant.params[0]).full()).ravel()

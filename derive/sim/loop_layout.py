@@ -15,8 +15,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from derive.controllers import systems
-from derive.controllers.cascade import command_names
-from derive.controllers.system import DiscreteSystem
+from derive.controllers.cascade import command_names, is_throttle
+from derive.controllers.system import DiscreteSystem, input_source
 from derive.model import Model
 from derive.sim import references
 
@@ -105,12 +105,13 @@ def inputs(model: Model, name: str) -> list[str] | None:
     sources = _signal_sources(model)
     out = []
     for entry in system.names("w"):
-        if entry.startswith("has_"):
-            out.append(f"(has[REF_{entry[4:].upper()}] ? 1.0 : 0.0)")
-        elif entry.endswith("_ref"):
-            out.append(f"ref[REF_{entry[:-4].upper()}]")
+        kind, key = input_source(entry)
+        if kind == "flag":
+            out.append(f"(has[REF_{key.upper()}] ? 1.0 : 0.0)")
+        elif kind == "reference":
+            out.append(f"ref[REF_{key.upper()}]")
         else:
-            out.append(f"s[{sources[entry]}]")
+            out.append(f"s[{sources[key]}]")
     return out
 
 
@@ -162,7 +163,7 @@ def template_context(model: Model) -> dict:
         "wind_inputs": [
             model.input_index(w) for w in ("wind_X", "wind_Y", "wind_Z") if w in model.input_names
         ],
-        "throttle": all(name.startswith("throttle") for name in command_names(model)),
+        "throttle": is_throttle(command_names(model)),
         "pid": inputs(model, "pid"),
         "lqr": inputs(model, "lqr"),
         "layouts": [

@@ -46,6 +46,7 @@ from derive import casadi_backend, codegen, controllers, render
 from derive.airframes import builtin_airframe
 from derive.catalog import default_airframe
 from derive.controllers import codegen as controller_codegen
+from derive.controllers.cascade import command_names
 from derive.model import Model
 from derive.sim import loop_layout
 from derive.sim.errors import SimulationError
@@ -83,11 +84,6 @@ def build_dir() -> Path:
         return checkout / "build" / "sim"
     cache_home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return cache_home / "quadcopter-derive" / "sim"
-
-
-def command_names(model: Model) -> tuple[str, ...]:
-    """The inputs a controller sets: every input except the wind (a disturbance the simulation feeds)."""
-    return tuple(name for name in model.input_names if not name.startswith("wind_"))
 
 
 def event_layout(model: Model) -> dict:
@@ -186,8 +182,9 @@ def _compile(compiler: str, folder: Path, sources: list[str], library: Path) -> 
 
 def _fingerprint(model: Model, compiler: str) -> str:
     """What determines the library, cheaply: the model's fields, the code generator's sources (every
-    module of ``derive`` and the C templates), the closed loop's template context, SymPy's version,
-    the compiler and :data:`CFLAGS`.
+    module of ``derive``, ``derive/sim`` and ``derive/controllers``, and the C templates), SymPy's
+    version, the compiler and :data:`CFLAGS`. The closed loop's template context and the generated
+    controllers follow from these, so a lookup derives neither.
 
     Rendering the C takes seconds for the larger models, so the cache is looked up by this key and
     the C is printed only when no library with the key exists.
@@ -197,7 +194,6 @@ def _fingerprint(model: Model, compiler: str) -> str:
     sources += sorted((render.TEMPLATES / "c").glob("*.j2"))
     parts = [model.name, *(repr(getattr(model, f.name)) for f in dataclasses.fields(model))]
     parts += [p.read_text(encoding="utf-8") for p in sources] + [sp.__version__, compiler, *CFLAGS]
-    parts.append(repr(_control(model)))  # what the closed loop's C is rendered from
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
