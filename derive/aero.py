@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from derive import physics, rotors
+from derive import physics
 from derive.model import Model, short_number, symbol
 from derive.params import option_parameters
 
@@ -62,14 +62,8 @@ def _before_accelerometer(model: Model, option: str) -> None:
 
 
 def _rotor_positions(model: Model) -> list[sp.Matrix]:
-    """Hub positions in the body frame, from the model's built-in layout (:mod:`derive.rotors`)."""
-    try:
-        layout = rotors.layout(model.layout)
-    except ValueError:
-        raise ValueError(
-            f"{model.name}: rotor drag needs the rotor positions, known for the layouts {rotors.LAYOUT_NAMES} only"
-        ) from None
-    return [rotor.position(symbol("l")) for rotor in layout.rotors()]
+    """Hub positions in the body frame (:attr:`derive.model.Model.rotor_positions`: the layout's, or the geometry's)."""
+    return [model.rotor_positions[:, i] for i in range(model.rotor_positions.shape[1])]
 
 
 def _body_wrench_rows(model: Model, force: sp.Matrix, moment: sp.Matrix | None = None) -> dict[str, sp.Expr]:
@@ -77,8 +71,8 @@ def _body_wrench_rows(model: Model, force: sp.Matrix, moment: sp.Matrix | None =
     accel = model.rotation * force / symbol("m")
     rows = {name: accel[i] for i, name in enumerate(_VELOCITY)}
     if moment is not None:
-        inertia = physics.inertia()
-        rows |= {name: moment[i] / inertia[i, i] for i, name in enumerate(model.rate_names)}
+        rates = physics.angular_acceleration(model.inertia, moment)
+        rows |= {name: rates[i] for i, name in enumerate(model.rate_names)}
     return rows
 
 

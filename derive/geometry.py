@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -64,6 +64,7 @@ __all__ = [
     "planar_geometry",
     "rotor_force",
     "rotor_moment",
+    "with_thrust_scales",
 ]
 
 #: The spin senses seen from above, and dir_i of each (PX4's: +1 counter-clockwise).
@@ -309,30 +310,30 @@ def _check_rank(where: str, geometry: Geometry) -> None:
         )
 
 
-def geometry_mixer(geometry: Geometry, omegas: list[sp.Symbol], arm: sp.Expr, b: sp.Expr, d: sp.Expr) -> rotors.Mixer:
-    """The :class:`derive.rotors.Mixer` of a geometry whose rotors all thrust straight up.
+def with_thrust_scales(geometry: Geometry, scales: list[sp.Expr]) -> Geometry:
+    """``geometry`` with rotor i's Ct replaced by ``scales[i]`` (the models' parameters Ct1..CtN)."""
+    if len(scales) != len(geometry.rotors):
+        raise ValueError(f"{len(geometry.rotors)} rotors but {len(scales)} thrust scales")
+    rotors_ = tuple(replace(r, Ct=c) for r, c in zip(geometry.rotors, scales))
+    return replace(geometry, rotors=rotors_)
 
-    U = [thrust, Mx / arm, My / arm, Mz], the paper's inputs; Omega_r is ``sum(dir_i Omega_i)`` (rotor
-    momentum ``-Jr Omega_r e3``); the allocation is :func:`allocation` with the roll and pitch columns
-    times ``arm``, which is the (pseudo-)inverse of the mixer matrix (``pinv(D B) = pinv(B) D^-1`` for
-    a diagonal D and B of full row rank).
 
-    Raises
-    ------
-    GeometryError
-        For a rotor whose axis is tilted: the models turn one thrust along -z_body, so tilted-rotor
-        dynamics are not derived yet.
+def geometry_mixer(
+    geometry: Geometry, omegas: list[sp.Symbol], arm: sp.Expr, b: sp.Expr, d: sp.Expr, plant: Geometry | None = None
+) -> rotors.Mixer:
+    """The :class:`derive.rotors.Mixer` of a geometry: U = [thrust (-Fz), Mx / arm, My / arm, Mz], the
+    paper's inputs, from the :func:`control_effectiveness` rows of ``plant`` (the geometry with its
+    thrust scales as symbols, :func:`with_thrust_scales`; ``geometry`` itself by default).
+
+    Omega_r is ``sum(dir_i Omega_i)`` (rotor momentum ``-Jr Omega_r e3`` where every rotor thrusts up);
+    the allocation is :func:`allocation` of the nominal ``geometry`` (its own Ct, numbers) with the roll
+    and pitch columns times ``arm``: the (pseudo-)inverse of the nominal mixer matrix (``pinv(D B) =
+    pinv(B) D^-1`` for a diagonal D and B of full row rank).
     """
-    tilted = [r.name for r in geometry.rotors if not r.planar]
-    if tilted:
-        raise GeometryError(
-            f"{geometry.origin or geometry.name}: rotor(s) {', '.join(tilted)} thrust along a tilted axis; the "
-            "models derive rotors that thrust straight up ([0, 0, -1]) only (no tilted-rotor dynamics yet)"
-        )
     if len(omegas) != len(geometry.rotors):
         raise ValueError(f"{len(geometry.rotors)} rotors but {len(omegas)} rotor speeds")
     scale = sp.diag(1, 1 / arm, 1 / arm, 1)
-    matrix = (scale * control_effectiveness(geometry, b, d)).applyfunc(sp.expand)
+    matrix = (scale * control_effectiveness(plant or geometry, b, d)).applyfunc(sp.expand)
     squares = sp.Matrix([w**2 for w in omegas])
     inverse = (allocation(geometry, b, d) * scale.inv()).applyfunc(sp.simplify)
     omega_r = sum((r.spin * w for r, w in zip(geometry.rotors, omegas)), sp.Integer(0))

@@ -85,6 +85,13 @@ class Model:
     unit_quaternion : indices of states forming a unit quaternion (renormalized by integrators).
     cos_theta_guard : the smallest |cos(theta)| the model divides by (see ``frames``), or None
         when it does not divide by cos(theta).
+    inertia : the 3 x 3 body inertia tensor Euler's equation is written with (parameters only): the
+        diagonal ``diag(Ixx, Iyy, Izz)``, or the full symmetric tensor of a geometry model.
+    rotor_momentum : the rotors' angular momentum in the body frame, h (3 x 1, in x, u and p):
+        ``Jr sum dir_i Omega_i a_i``, so ``-Jr Omega_r e3`` where every rotor thrusts up.
+    rotor_positions : 3 x N hub positions in the body frame (m, parameters or numbers).
+    effectiveness : 6 x N, the rotors' force and moment in body FRD, rows Fx, Fy, Fz, Mx, My, Mz, per
+        unit Omega_i^2 (parameters only): ``[F; M] = effectiveness * [Omega_1^2 .. Omega_N^2]``.
     """
 
     name: str
@@ -109,6 +116,10 @@ class Model:
     cos_theta_guard: sp.Expr | None = None
     rotor_commands: sp.ImmutableMatrix | None = None
     rotation: sp.ImmutableMatrix | None = None
+    inertia: sp.ImmutableMatrix | None = None
+    rotor_momentum: sp.ImmutableMatrix | None = None
+    rotor_positions: sp.ImmutableMatrix | None = None
+    effectiveness: sp.ImmutableMatrix | None = None
     rhs: sp.ImmutableMatrix = field(init=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -124,6 +135,12 @@ class Model:
             raise ValueError(f"{self.name}: outputs_eq shape does not match {len(self.outputs)} outputs")
         known = set(self.x) | set(self.u) | set(self.p)
         used = self.rhs.free_symbols | self.outputs_eq.free_symbols | self.rotor_speeds.free_symbols
+        for what in ("inertia", "rotor_positions", "effectiveness"):
+            matrix = getattr(self, what)
+            if matrix is not None and matrix.free_symbols - set(self.p):
+                raise ValueError(f"{self.name}: the {what.replace('_', ' ')} must be an expression of p only")
+        if self.rotor_momentum is not None:
+            used |= self.rotor_momentum.free_symbols
         if self.rotor_commands is not None:
             if self.rotor_commands.free_symbols - set(self.u) - set(self.p):
                 raise ValueError(f"{self.name}: rotor commands must be expressions of u and p only")
@@ -301,4 +318,5 @@ class Model:
             assumptions=tuple(a for a in self.assumptions if a not in replaces) + tuple(assumptions),
             rotor_commands=None if commands is None else sp.ImmutableMatrix(commands),
             rotation=None if self.rotation is None else sp.ImmutableMatrix(self.rotation.xreplace(subs)),
+            rotor_momentum=None if self.rotor_momentum is None else sp.ImmutableMatrix(self.rotor_momentum.xreplace(subs)),
         )

@@ -58,18 +58,17 @@ def rotor_acceleration_torque(model: Model, speed_rates: list[sp.Expr]) -> dict[
     """Angular-acceleration terms from the rotors' changing angular momentum.
 
     Euler's equation for frame plus rotors, ``d/dt (I w + h) + w x (I w + h) = tau``, has the term
-    ``dh/dt`` once the rotor speeds are states: ``h`` (:func:`derive.physics.rotor_momentum`) is
+    ``dh/dt`` once the rotor speeds are states: ``h`` (:attr:`derive.model.Model.rotor_momentum`) is
     differentiated with respect to each rotor speed and multiplied by that speed's rate, and
     ``I w' = ... - dh/dt`` gives the reaction on the frame. Returned as additions to the rate rows.
     """
-    omega_r = model.intermediate("Omega_r")
-    h = physics.rotor_momentum().xreplace({sp.Symbol("Omega_r", real=True): omega_r})
+    h = model.rotor_momentum
     speeds = list(model.rotor_speeds)
     h_dot = sp.zeros(3, 1)
     for speed, rate in zip(speeds, speed_rates, strict=True):
         h_dot += h.diff(speed) * rate
-    inertia = physics.inertia()
-    return {name: sp.expand(-h_dot[i] / inertia[i, i]) for i, name in enumerate(model.rate_names) if h_dot[i] != 0}
+    reaction = physics.angular_acceleration(model.inertia, -h_dot)
+    return {name: sp.expand(reaction[i]) for i, name in enumerate(model.rate_names) if reaction[i] != 0}
 
 
 def motor_lag(model: Model) -> Model:

@@ -16,12 +16,14 @@ from derive.model import Quantity
 
 __all__ = [
     "HOVER_SPEED_RANGE",
+    "INERTIA_PRODUCTS",
     "NARROWED_BY_SECTION",
     "OPTION_SECTIONS",
     "PARAMS",
     "Parameter",
     "option_parameters",
     "parameter",
+    "thrust_scales",
 ]
 
 
@@ -108,6 +110,34 @@ PARAMS: tuple[Parameter, ...] = (
         reason="the Moon 1.62, Mars 3.71, the Earth 9.81 and Jupiter 24.8 m/s^2 lie inside",
     ),
 )  # fmt: skip
+
+#: The off-diagonal entries of the inertia tensor of the models derived for a rotor geometry
+#: (:func:`derive.physics.inertia_tensor`), as SDF and URDF write them: the tensor's entries, so
+#: ``Ixy = -integral(x y dm)`` (the negative of the product of inertia). Optional in an airframe's
+#: ``[parameters]``: 0 where not given (principal axes along the body axes).
+INERTIA_PRODUCTS: tuple[Parameter, ...] = tuple(
+    Parameter(
+        f"I{axes}", "kg m^2", f"inertia tensor entry {axes} (-integral of {axes[0]} {axes[1]} dm)", f"I_{{{axes}}}",
+        dimension="moment of inertia", may_be_zero=True, low=-1e6, high=1e6,
+        reason="as large as the moments themselves at most; the tensor must be positive definite",
+    )
+    for axes in ("xy", "xz", "yz")
+)  # fmt: skip
+
+
+def thrust_scales(n: int) -> tuple[Parameter, ...]:
+    """Ct1..Ctn, each rotor's scale of the thrust coefficient b in a model derived for a rotor geometry:
+    rotor i thrusts ``b Ct_i Omega_i^2`` (a motor 5 % weaker: Ct_i = 0.95). Their values come from the
+    geometry's ``Ct`` (1 where it gives none)."""
+    return tuple(
+        Parameter(
+            f"Ct{i}", "1", f"rotor {i}'s scale of the thrust coefficient b (its thrust is b Ct{i} Omega{i}^2)",
+            f"C_{{T{i}}}", dimension="ratio", low=1e-3, high=10.0,
+            reason="1 is the airframe's b; a rotor 1000 times weaker or 10 times stronger than b is a wrong b",
+        )
+        for i in range(1, n + 1)
+    )  # fmt: skip
+
 
 #: Plausible hover rotor speed sqrt(m g / (4 b)) in rad/s, with its reason: a derived check that
 #: catches parameters each plausible on their own but not together (a heavy body on tiny propellers).

@@ -25,9 +25,16 @@ from functools import cache
 import sympy as sp
 
 from derive import frames, rotors
-from derive.geometry import Geometry, GeometryError, geometry_mixer
+from derive.geometry import (
+    Geometry,
+    GeometryError,
+    effectiveness,
+    geometry_mixer,
+    planar_geometry,
+    with_thrust_scales,
+)
 from derive.model import Model, Quantity, short_number, symbol
-from derive.params import PARAMS
+from derive.params import INERTIA_PRODUCTS, PARAMS, thrust_scales
 
 __all__ = [
     "MODEL_NAMES",
@@ -93,16 +100,33 @@ def inertia() -> sp.Matrix:
     return sp.diag(symbol("Ixx"), symbol("Iyy"), symbol("Izz"))
 
 
+def inertia_tensor() -> sp.Matrix:
+    """A frame without symmetry: the full symmetric tensor, its off-diagonal entries the parameters
+    :data:`derive.params.INERTIA_PRODUCTS` (the tensor's entries, as SDF and URDF write them)."""
+    ixy, ixz, iyz = (q.symbol for q in INERTIA_PRODUCTS)
+    return sp.Matrix([[symbol("Ixx"), ixy, ixz], [ixy, symbol("Iyy"), iyz], [ixz, iyz, symbol("Izz")]])
+
+
+def angular_acceleration(inertia_matrix: sp.Matrix, torque: sp.Matrix) -> sp.Matrix:
+    """``I^-1 torque``: row by row for a diagonal ``I``, else the adjugate over the determinant (the
+    determinant of a physical tensor is positive)."""
+    if inertia_matrix.is_diagonal():
+        return sp.Matrix([torque[i] / inertia_matrix[i, i] for i in range(3)])
+    return inertia_matrix.adjugate() * torque / inertia_matrix.det()
+
+
 def air_resistance(velocity_world: sp.Matrix) -> sp.Matrix:
     """The paper's air resistance: a force -A v, linear in world-frame velocity, per world axis."""
     return -sp.diag(symbol("Ax"), symbol("Ay"), symbol("Az")) * velocity_world
 
 
-def newton_translation(rotation: sp.Matrix, thrust: sp.Expr, velocity_world: sp.Matrix) -> sp.Matrix:
-    """Newton in the world (NED) frame: m a = m g e3 + R (-U1 e3) - A v."""
+def newton_translation(rotation: sp.Matrix, thrust: sp.Expr | sp.Matrix, velocity_world: sp.Matrix) -> sp.Matrix:
+    """Newton in the world (NED) frame: m a = m g e3 + R F - A v, with the rotors' body force F the
+    thrust ``-U1 e3`` (``thrust`` the scalar U1) or any body-frame vector (tilted rotors)."""
     m, g = symbol("m"), symbol("g")
     weight = sp.Matrix([0, 0, m * g])
-    thrust_world = rotation * sp.Matrix([0, 0, -thrust])
+    force = thrust if isinstance(thrust, sp.MatrixBase) else sp.Matrix([0, 0, -thrust])
+    thrust_world = rotation * force
     return (weight + thrust_world + air_resistance(velocity_world)) / m
 
 
@@ -117,11 +141,12 @@ def body_torque() -> sp.Matrix:
     return sp.Matrix([l * u2, l * u3, u4])
 
 
-def euler_rotation(rates: sp.Matrix) -> sp.Matrix:
-    """Euler's equation for a diagonal inertia: I w' + w x (I w) = tau - w x h_rotors, solved for w'."""
-    I = inertia()
-    rhs = body_torque() - rates.cross(I * rates) - rates.cross(rotor_momentum())
-    return sp.Matrix([rhs[i] / I[i, i] for i in range(3)])
+def euler_rotation(rates: sp.Matrix, I: sp.Matrix | None = None, momentum: sp.Matrix | None = None) -> sp.Matrix:
+    """Euler's equation I w' + w x (I w) = tau - w x h_rotors, solved for w' (:func:`angular_acceleration`);
+    the diagonal :func:`inertia` and the momentum :func:`rotor_momentum` unless given."""
+    I = inertia() if I is None else I
+    momentum = rotor_momentum() if momentum is None else momentum
+    return angular_acceleration(I, body_torque() - rates.cross(I * rates) - rates.cross(momentum))
 
 
 def euler_rates_stand_in_for_body_rates(euler_rates: sp.Matrix) -> sp.Matrix:
@@ -138,13 +163,14 @@ def printed_heading_rotation(phi: sp.Expr, theta: sp.Expr, psi: sp.Expr) -> sp.M
     return frames.rotation_zyx(phi, theta, -psi)
 
 
+_DIAGONAL_INERTIA = "rigid body with a diagonal inertia (symmetric airframe)"
 #: Two ideal-plant assumptions that the real-world options (derive/options.py) replace.
 NO_WIND = "linear air resistance -A v per world axis; no wind or other disturbances"
 INSTANT_ROTORS = "instant rotor speed (no motor dynamics); gyroscopic torque -w x h_rotors"
 LAYOUT_ROTORS = "thrust b Omega^2 along -z_body and reaction torque d Omega^2 opposing each rotor's spin"
 _COMMON_ASSUMPTIONS = (
     "NED world frame, FRD body frame, centre of gravity at the body origin",
-    "rigid body with a diagonal inertia (symmetric airframe)",
+    _DIAGONAL_INERTIA,
     LAYOUT_ROTORS,
     NO_WIND,
     INSTANT_ROTORS,
@@ -241,11 +267,67 @@ def variant(name: str) -> Variant:
 
 def _geometry_rotors(geometry: Geometry) -> str:
     """The rotor assumption of a model derived for ``geometry`` (in place of :data:`LAYOUT_ROTORS`)."""
+    along = "every thrust along -z_body" if geometry.planar else "thrust along each rotor's axis a_i"
     return (
-        f"rotor geometry {geometry.name} ({len(geometry.rotors)} rotors, every thrust along -z_body): thrust "
-        "b Ct_i Omega_i^2 and reaction torque b Cm_i Omega_i^2 (d Omega_i^2 where the geometry gives no Cm) "
-        "opposing each rotor's spin"
+        f"rotor geometry {geometry.name} ({len(geometry.rotors)} rotors, {along}): thrust b Ct_i Omega_i^2 "
+        "and reaction torque b Cm_i Omega_i^2 (d Omega_i^2 where the geometry gives no Cm) opposing each "
+        "rotor's spin; rotor momentum Jr dir_i Omega_i a_i"
     )
+
+
+#: The inertia assumption of the models derived for a geometry (in place of the diagonal one).
+FULL_INERTIA = "rigid body with a full inertia tensor (entries Ixy, Ixz, Iyz as SDF and URDF write them)"
+
+
+@dataclass(frozen=True)
+class _Rotors:
+    """What a model's rotors contribute: inputs, mixer, force, momentum, geometry, extra parameters."""
+
+    inputs: tuple[Quantity, ...]
+    mix: rotors.Mixer
+    geometry: Geometry
+    text: str
+    assumption: str
+    params: tuple = ()
+    force: sp.Matrix | None = None  # the body force where it is not -U1 e3 (tilted rotors)
+    momentum: sp.Matrix | None = None  # h where it is not -Jr Omega_r e3
+
+
+def _layout_rotors(layout: str, rotor_layout: tuple[rotors.Rotor, ...] | None) -> _Rotors:
+    """A planar layout of :mod:`derive.rotors`: the paper's "+" and "X", or a custom one."""
+    if rotor_layout is None:
+        lay = rotors.layout(layout)
+        rotor_layout, text = lay.rotors(), lay.text
+    else:
+        text = f"{len(rotor_layout)} rotors (custom layout {layout!r})"
+    inputs = rotor_inputs(len(rotor_layout))
+    mix = rotors.derive_mixer(rotor_layout, [q.symbol for q in inputs], symbol("l"), symbol("b"), symbol("d"))
+    return _Rotors(inputs, mix, planar_geometry(layout, text, rotor_layout), text, LAYOUT_ROTORS)
+
+
+def _geometry_rotors_of(geometry: Geometry, variant_name: str) -> _Rotors:
+    """A :class:`~derive.geometry.Geometry`: each rotor's thrust scaled by its parameter Ct_i."""
+    if variant_name not in GEOMETRY_VARIANTS:
+        raise GeometryError(
+            f"geometry {geometry.name}: a geometry is derived for the variants {' and '.join(GEOMETRY_VARIANTS)}, "
+            f"not {variant_name} (the seed paper's quadcopter model, its \"+\" and \"X\" layouts only)"
+        )
+    n = len(geometry.rotors)
+    inputs = rotor_inputs(n)
+    omegas = [q.symbol for q in inputs]
+    scales = thrust_scales(n)
+    plant = with_thrust_scales(geometry, [q.symbol for q in scales])
+    mix = geometry_mixer(geometry, omegas, symbol("l"), symbol("b"), symbol("d"), plant=plant)
+    force = momentum = None
+    if not geometry.planar:
+        squares = sp.Matrix([w**2 for w in omegas])
+        lateral = (effectiveness(plant, symbol("b"), symbol("d"))[:2, :] * squares).applyfunc(sp.expand)
+        force = sp.Matrix([lateral[0], lateral[1], -rotors.GENERALIZED_INPUTS[0].symbol])
+        momentum = symbol("Jr") * sum(
+            (r.spin * w * sp.Matrix(r.axis) for r, w in zip(geometry.rotors, omegas)), sp.zeros(3, 1)
+        )
+    text = f"{n} rotors, geometry {geometry.name}: {geometry.description}"
+    return _Rotors(inputs, mix, plant, text, _geometry_rotors(geometry), INERTIA_PRODUCTS + scales, force, momentum)
 
 
 def derive_model(
@@ -257,42 +339,28 @@ def derive_model(
     ----------
     variant_name : one of ``VARIANTS``.
     layout : layout name; ``"plus"`` and ``"x"`` are built in, any other name needs ``rotor_layout``.
-        Or a :class:`~derive.geometry.Geometry` whose rotors all thrust straight up, for the variants
-        :data:`GEOMETRY_VARIANTS`: the model is named ``<variant>_<geometry name>``.
+        Or a :class:`~derive.geometry.Geometry` (any number of rotors, tilted axes too), for the variants
+        :data:`GEOMETRY_VARIANTS`: the model is named ``<variant>_<geometry name>``, has the full
+        inertia tensor (:func:`inertia_tensor`) and each rotor's thrust scale Ct_i among its parameters
+        (:func:`derive.params.thrust_scales`); its allocation is the nominal geometry's (the file's Ct),
+        as a flight controller's mixer is, so a Ct_i changed in ``p`` changes the plant only.
     rotor_layout : rotor geometry (N rotors at given angles and spins), overriding the named layout.
 
     Raises
     ------
     GeometryError
-        For a geometry with a variant not in :data:`GEOMETRY_VARIANTS`, beside ``rotor_layout``, or with
-        a tilted rotor (no tilted-rotor dynamics yet).
+        For a geometry with a variant not in :data:`GEOMETRY_VARIANTS`, or beside ``rotor_layout``.
     """
     var = variant(variant_name)
-    l, b, d = symbol("l"), symbol("b"), symbol("d")
-    rotor_assumption = LAYOUT_ROTORS
     if isinstance(layout, Geometry):
         if rotor_layout is not None:
             raise GeometryError(f"geometry {layout.name}: give a geometry or a rotor_layout, not both")
-        if var.name not in GEOMETRY_VARIANTS:
-            raise GeometryError(
-                f"geometry {layout.name}: a geometry is derived for the variants {' and '.join(GEOMETRY_VARIANTS)}, "
-                f"not {var.name} (the seed paper's quadcopter model)"
-            )
-        geometry, layout = layout, layout.name
-        layout_text = f"{len(geometry.rotors)} rotors, geometry {geometry.name}: {geometry.description}"
-        inputs = rotor_inputs(len(geometry.rotors))
-        mix = geometry_mixer(geometry, [q.symbol for q in inputs], l, b, d)
-        rotor_assumption = _geometry_rotors(geometry)
+        parts, layout = _geometry_rotors_of(layout, var.name), layout.name
     else:
-        if rotor_layout is None:
-            lay = rotors.layout(layout)
-            rotor_layout, layout_text = lay.rotors(), lay.text
-        else:
-            layout_text = f"{len(rotor_layout)} rotors (custom layout {layout!r})"
-        inputs = rotor_inputs(len(rotor_layout))
-        mix = rotors.derive_mixer(rotor_layout, [q.symbol for q in inputs], l, b, d)
-    states = var.states
+        parts = _layout_rotors(layout, rotor_layout)
+    states, inputs, mix = var.states, parts.inputs, parts.mix
     omegas = [q.symbol for q in inputs]
+    b, d = symbol("b"), symbol("d")
 
     velocity = _column(_VELOCITY)
     phi, theta, psi = _column(_EULER)
@@ -316,32 +384,44 @@ def derive_model(
         rotation = frames.rotation_from_quat(quat)
         attitude_rate = frames.quat_rate(quat, rates)
 
-    accel = newton_translation(rotation, thrust, velocity)
-    compact = sp.Matrix.vstack(velocity, attitude_rate, accel, euler_rotation(rates))
-    intermediates = tuple(zip(rotors.GENERALIZED_INPUTS, list(mix.U))) + ((_OMEGA_R, mix.omega_r),)
+    full = parts.params != ()
+    I = inertia_tensor() if full else inertia()
+    accel = newton_translation(rotation, thrust if parts.force is None else parts.force, velocity)
+    compact = sp.Matrix.vstack(velocity, attitude_rate, accel, euler_rotation(rates, I, parts.momentum))
+    intermediates = tuple(zip(rotors.GENERALIZED_INPUTS, list(mix.U)))
+    if parts.momentum is None:
+        intermediates += ((_OMEGA_R, mix.omega_r),)
+        momentum = rotor_momentum().xreplace({_OMEGA_R.symbol: mix.omega_r})
+    else:
+        momentum = parts.momentum
     names = [q.name for q in states]
     quaternion = tuple(names.index(q.name) for q in _QUATERNION) if set(_QUATERNION) <= set(states) else ()
+    replaced = {LAYOUT_ROTORS: parts.assumption, _DIAGONAL_INERTIA: FULL_INERTIA if full else _DIAGONAL_INERTIA}
     return Model(
         name=f"{var.name}_{layout}",
         variant=var.name,
         layout=layout,
         summary=var.summary,
         attitude=var.attitude,
-        layout_text=layout_text,
+        layout_text=parts.text,
         states=states,
         inputs=inputs,
-        params=PARAMS,
+        params=PARAMS + parts.params,
         rhs_compact=sp.ImmutableMatrix(compact),
         intermediates=intermediates,
         generalized=rotors.GENERALIZED_INPUTS,
         mixer_matrix=sp.ImmutableMatrix(mix.matrix),
         allocation=sp.ImmutableMatrix(mix.allocation),
         rotor_speeds=sp.ImmutableMatrix(omegas),
-        assumptions=tuple(rotor_assumption if a == LAYOUT_ROTORS else a for a in _COMMON_ASSUMPTIONS) + var.assumptions,
+        assumptions=tuple(replaced.get(a, a) for a in _COMMON_ASSUMPTIONS) + var.assumptions,
         unit_quaternion=quaternion,
         cos_theta_guard=frames.COS_THETA_GUARD if var.name == "rigid" else None,
         rotor_commands=sp.ImmutableMatrix(omegas),
         rotation=sp.ImmutableMatrix(rotation),
+        inertia=sp.ImmutableMatrix(I),
+        rotor_momentum=sp.ImmutableMatrix(momentum),
+        rotor_positions=sp.ImmutableMatrix(sp.Matrix.hstack(*(sp.Matrix(r.position) for r in parts.geometry.rotors))),
+        effectiveness=sp.ImmutableMatrix(effectiveness(parts.geometry, b, d)),
     )
 
 

@@ -319,10 +319,14 @@ def test_airframe_without_a_geometry_has_none():
 
 @pytest.mark.parametrize("variant", ["rigid", "quat"])
 def test_a_layout_as_geometry_derives_the_same_model(variant):
+    """The paper's X layout written as a geometry: its model is the built-in one where the frame is
+    symmetric (products of inertia 0) and every rotor's thrust scale is 1."""
     model, today = derive_model(variant, layout_geometry("x")), build_model(f"{variant}_x")
     assert model.name == today.name == f"{variant}_x"
-    assert (model.rhs - today.rhs).applyfunc(sp.expand) == sp.zeros(model.nx, 1)
-    assert model.mixer_matrix == today.mixer_matrix and model.allocation == today.allocation
+    nominal = {S(n): 0 for n in ("Ixy", "Ixz", "Iyz")} | {S(f"Ct{i}"): 1 for i in range(1, 5)}
+    assert (model.rhs.xreplace(nominal) - today.rhs).applyfunc(sp.simplify) == sp.zeros(model.nx, 1)
+    assert model.mixer_matrix.xreplace(nominal) == today.mixer_matrix and model.allocation == today.allocation
+    assert model.param_names == today.param_names + ("Ixy", "Ixz", "Iyz", "Ct1", "Ct2", "Ct3", "Ct4")
 
 
 @pytest.mark.parametrize("variant, name", [("rigid", "hex_x"), ("quat", "octa_cox")])
@@ -333,12 +337,11 @@ def test_a_px4_geometry_derives_a_model_that_hovers_at_equal_speeds(variant, nam
     assert model.name == f"{variant}_{name}" and model.layout == name and model.nu == n
     # Equal speeds: the moments cancel (as many CW as CCW, symmetric arms), thrust n b Omega^2 carries m g.
     rest = {s: 0 for s in model.x} | {S("qw"): 1} | {w: sp.sqrt(m * g / (n * b)) for w in model.u}
-    assert model.rhs.xreplace(rest).applyfunc(sp.simplify) == sp.zeros(model.nx, 1)
-    assert (model.mixer_matrix * model.allocation).applyfunc(sp.simplify) == sp.eye(4)
+    nominal = {S(f"Ct{i}"): 1 for i in range(1, n + 1)}
+    assert model.rhs.xreplace(rest | nominal).applyfunc(sp.simplify) == sp.zeros(model.nx, 1)
+    assert (model.mixer_matrix.xreplace(nominal) * model.allocation).applyfunc(sp.simplify) == sp.eye(4)
 
 
-def test_models_refuse_tilted_rotors_and_the_papers_variants():
-    with pytest.raises(GeometryError, match="rear_left, rear_right thrust along a tilted axis"):
-        derive_model("quat", builtin_geometry("quad_vtail"))
+def test_models_refuse_the_papers_variants():
     with pytest.raises(GeometryError, match="rigid and quat, not nearhover"):
         derive_model("nearhover", builtin_geometry("quad_x"))
