@@ -1,7 +1,12 @@
-"""Every built-in model by name: the ideal plants of :mod:`derive.physics` and the real-world ones.
+"""Every built-in model by name: the ideal plants of :mod:`derive.physics`, the real-world ones and
+the models of the built-in airframes' rotor geometries.
 
 The real-world models are base models with options of :mod:`derive.options`, declared here once
-(:data:`REAL_WORLD`); ``make derive`` generates all of :data:`ALL_MODELS`.
+(:data:`REAL_WORLD`). The geometry models (:data:`GEOMETRY_MODELS`, ``<variant>_<geometry>``) are the
+rigid and quaternion variants derived for the geometry of a built-in airframe
+(:data:`GEOMETRY_AIRFRAMES`: PX4's ``quad_wide`` on the Iris, ``hex_x``, the coaxial ``octa_cox``),
+at that airframe's scale. ``make derive`` generates all of :data:`ALL_MODELS`: the quaternion ones of
+the geometry models among them (:data:`GENERATED_GEOMETRY_MODELS`).
 """
 
 from __future__ import annotations
@@ -10,22 +15,32 @@ from collections.abc import Sequence
 from functools import cache
 
 from derive import options, physics
-from derive.airframes import DEFAULT_AIRFRAME
+from derive.airframes import DEFAULT_AIRFRAME, builtin_airframe
 from derive.model import Model
 from derive.params import OPTION_SECTIONS
 from derive.wording import did_you_mean, shown
 
 __all__ = [
-    "ALL_MODELS", "BASE_MODELS", "DC_AIRFRAME", "REAL_WORLD", "build", "check_options", "custom", "default_airframe",
+    "ALL_MODELS", "BASE_MODELS", "DC_AIRFRAME", "GENERATED_GEOMETRY_MODELS", "GEOMETRY_AIRFRAMES", "GEOMETRY_MODELS",
+    "REAL_WORLD", "build", "check_options", "custom", "default_airframe", "geometry_model",
 ]  # fmt: skip
 
-BASE_MODELS = physics.MODEL_NAMES
+#: The built-in airframes with a rotor geometry, by the geometry's name: their models are named
+#: ``<variant>_<geometry>`` and take the airframe's values.
+GEOMETRY_AIRFRAMES = {"quad_wide": "iris", "hex_x": "hexa_x", "octa_cox": "octa_coax"}
+#: Model name -> (variant, geometry name), for every variant a geometry is derived for.
+GEOMETRY_MODELS: dict[str, tuple[str, str]] = {
+    f"{v}_{g}": (v, g) for g in GEOMETRY_AIRFRAMES for v in physics.GEOMETRY_VARIANTS
+}
+#: The geometry models ``make derive`` generates: the quaternion ones (valid at every attitude).
+GENERATED_GEOMETRY_MODELS = tuple(name for name, (v, _) in GEOMETRY_MODELS.items() if v == "quat")
+BASE_MODELS = physics.MODEL_NAMES + tuple(GEOMETRY_MODELS)
 #: Real-world model -> (base model, options in the order of :data:`derive.options.OPTIONS`).
 REAL_WORLD: dict[str, tuple[str, tuple[str, ...]]] = {
     **{f"{base}_real": (base, ("lag", "wind", "imu", "mocap", "rpm")) for base in ("table6_x", "rigid_x", "quat_x")},
     "quat_x_dc": ("quat_x", ("dc", "wind", "imu", "rpm")),
 }
-ALL_MODELS = BASE_MODELS + tuple(REAL_WORLD)
+ALL_MODELS = physics.MODEL_NAMES + tuple(REAL_WORLD) + GENERATED_GEOMETRY_MODELS
 #: The airframe of the models with a DC-motor option (the only built-in one with motor and battery
 #: data: the seed's companion tutorial's); every other model takes the default airframe.
 DC_AIRFRAME = "ferry_tutorial"
@@ -38,19 +53,33 @@ def default_airframe(model: Model | str) -> str:
     hold any underscore (``quat_hex_x``)."""
     if isinstance(model, str):
         model = build(model)
+    if model.layout in GEOMETRY_AIRFRAMES:
+        return GEOMETRY_AIRFRAMES[model.layout]
     dc = {q.name for q in OPTION_SECTIONS["dc_motor"]}
     return DC_AIRFRAME if dc & set(model.param_names) else DEFAULT_AIRFRAME
 
 
 @cache
+def geometry_model(name: str) -> Model:
+    """The geometry model ``name`` of :data:`GEOMETRY_MODELS`, derived for its airframe's geometry."""
+    variant, geometry = GEOMETRY_MODELS[name]
+    return physics.derive_model(variant, builtin_airframe(GEOMETRY_AIRFRAMES[geometry]).geometry)
+
+
+def _base(name: str) -> Model:
+    return geometry_model(name) if name in GEOMETRY_MODELS else physics.build_model(name)
+
+
+@cache
 def build(name: str) -> Model:
-    """The built-in model ``name`` (one of :data:`ALL_MODELS`)."""
+    """The built-in model ``name`` (one of :data:`ALL_MODELS`, or of :data:`BASE_MODELS`)."""
     if name in REAL_WORLD:
         base, chosen = REAL_WORLD[name]
         return options.real_world(physics.build_model(base), chosen, name)
     if name in BASE_MODELS:
-        return physics.build_model(name)
-    raise ValueError(f"unknown model {shown(name)}{did_you_mean(name, ALL_MODELS)}; choose from {', '.join(ALL_MODELS)}")
+        return _base(name)
+    known = ALL_MODELS + tuple(m for m in BASE_MODELS if m not in ALL_MODELS)
+    raise ValueError(f"unknown model {shown(name)}{did_you_mean(name, known)}; choose from {', '.join(known)}")
 
 
 def check_options(base: str, chosen: Sequence[str]) -> None:
@@ -83,4 +112,4 @@ def custom(base: str, chosen: tuple[str, ...]) -> Model:
     """
     check_options(base, chosen)
     ordered = tuple(o for o in options.OPTIONS if o in chosen)
-    return options.real_world(physics.build_model(base), ordered, "_".join((base, *ordered)))
+    return options.real_world(_base(base), ordered, "_".join((base, *ordered)))

@@ -116,6 +116,7 @@ ARRAYS = {
         Array("A_nz", ("A_NNZ",), "the structural non-zeros of A, at the row-major indices of jacobian_pattern"),
         Array("B_nz", ("B_NNZ",), "the structural non-zeros of B, at the row-major indices of jacobian_pattern"),
         Array("H_p", ("NY", "NP"), "dh/dp, row-major"),
+        Array("E", (6, "NROTORS"), "rotor effectiveness [Fx, Fy, Fz, Mx, My, Mz] (body FRD) per unit Omega_i^2, row-major"),
     )
 }  # fmt: skip
 
@@ -241,6 +242,10 @@ def _output_jacobians(model: Model) -> tuple[sp.MatrixBase, ...]:
     return sp.ImmutableMatrix(model.outputs_eq.jacobian(model.x)), sp.ImmutableMatrix(model.outputs_eq.jacobian(model.u))
 
 
+def _has_effectiveness(model: Model) -> bool:
+    return model.effectiveness is not None
+
+
 def _commands_rotor_speeds(model: Model) -> bool:
     return model.rotor_commands is not None
 
@@ -324,6 +329,16 @@ FUNCTIONS: tuple[Function, ...] = (
         ),
         python_doc="Squared rotor speeds (rad^2/s^2) producing U = [U1..U4]; negative means out of reach.",
         targets=_GENERATED, expressions=_allocation, applies=_commands_rotor_speeds,
+    ),
+    Function(
+        "effectiveness", ("p",), ("E",),
+        doc=(
+            "E[6 * {MODEL}_NROTORS]: the rotors' body force and moment [Fx, Fy, Fz, Mx, My, Mz] (N, N m; FRD) "
+            "per unit squared rotor speed, row-major: F_k = sum_i E[k * {MODEL}_NROTORS + i] Omega_i^2."
+        ),
+        python_doc="The rotors' [Fx, Fy, Fz, Mx, My, Mz] (N, N m; body FRD) per unit Omega_i^2: 6 rows of NROTORS.",
+        numpy_doc="The effectiveness for every column of p: shape (6, NROTORS, N).",
+        targets=_ALL, expressions=lambda m: (m.effectiveness,), applies=_has_effectiveness,
     ),
     Function(
         "h", ("x", "u", "p"), ("y",),

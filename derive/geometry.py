@@ -82,7 +82,7 @@ _FILE_KEYS = ("info", "rotor_default", "rotors")
 _INFO_KEYS = ("key", "description")
 _ROTOR_KEYS = ("name", "position", "axis", "direction", "Ct", "Cm")
 _DEFAULT_KEYS = ("axis", "direction", "Ct", "Cm")
-_REFERENCE_KEYS = ("file", "scale")
+_REFERENCE_KEYS = ("file", "name", "scale")
 # Stand-ins for the symbols of an effectiveness (b, d, l, ...) when its rank is checked: a rank that
 # holds at these values holds for all but special values of the parameters.
 _GENERIC = tuple(sp.Rational(p, q) for p, q in ((3, 7), (5, 11), (13, 17), (19, 23), (29, 31), (37, 41)))
@@ -477,19 +477,29 @@ def airframe_geometry(data: dict, origin: str, folder: Path, description: str = 
 
     An airframe holds either ``[[rotors]]`` (and ``[rotor_default]``) tables as a PX4 file does, the
     geometry then named after the airframe file, or ``geometry = { file = "quad_wide.toml", scale = 1.0 }``:
-    a PX4 geometry file in ``folder`` (beside the airframe), its positions times ``scale``.
+    a PX4 geometry file in ``folder`` (beside the airframe), its positions times ``scale``; or
+    ``geometry = { name = "hex_x", scale = 0.275 }``: one of the shipped :data:`GEOMETRIES`.
     """
     if "geometry" in data:
         if "rotors" in data or "rotor_default" in data:
             raise GeometryError(f"{origin}: both geometry and [[rotors]]/[rotor_default]; give one of them")
         ref = _keys(f"{origin}: geometry", data["geometry"], _REFERENCE_KEYS)
-        file = ref.get("file")
+        scale = _scale(f"{origin}: geometry.scale", ref.get("scale", 1))
+        if ("file" in ref) == ("name" in ref):
+            raise GeometryError(
+                f"{origin}: geometry needs one of file (a PX4 geometry file beside the airframe) and name (a "
+                f"shipped one: {', '.join(GEOMETRIES)})"
+            )
+        if "name" in ref:
+            if not isinstance(ref["name"], str):
+                raise GeometryError(f"{origin}: geometry.name must be a string, got {shown(ref['name'])}")
+            return builtin_geometry(ref["name"], scale)
+        file = ref["file"]
         if not isinstance(file, str) or not file:
             raise GeometryError(f"{origin}: geometry.file must name a PX4 geometry file beside the airframe, got {shown(file)}")
         path = folder / file
         if not path.is_file():
             raise GeometryError(f"{origin}: geometry.file: no such file {path} (it is looked for beside the airframe)")
-        scale = _scale(f"{origin}: geometry.scale", ref.get("scale", 1))
         return parse_geometry(_read(path, str(path)), str(path), _name(path), scale)
     if "rotors" not in data and "rotor_default" not in data:
         return None

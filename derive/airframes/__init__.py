@@ -40,8 +40,17 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from derive.geometry import Geometry, GeometryError, airframe_geometry
-from derive.params import HOVER_SPEED_RANGE, NARROWED_BY_SECTION, OPTION_SECTIONS, PARAMS, Parameter
+from derive.params import (
+    HOVER_SPEED_RANGE,
+    INERTIA_PRODUCTS,
+    NARROWED_BY_SECTION,
+    OPTION_SECTIONS,
+    PARAMS,
+    Parameter,
+)
 from derive.rotors import hover_speed
 from derive.wording import did_you_mean, shown, toml_type
 
@@ -57,7 +66,7 @@ __all__ = [
 ]
 
 DEFAULT_AIRFRAME = "os4"
-AIRFRAMES = ("os4", "bresciani", "ferry_tutorial")
+AIRFRAMES = ("os4", "bresciani", "ferry_tutorial", "iris", "hexa_x", "octa_coax")
 
 _RPM = 2 * math.pi / 60  # rad/s per rpm
 # Units per dimension, each with its factor to the SI unit the model uses (the first entry).
@@ -103,6 +112,11 @@ class Airframe:
     ``options`` holds the values of the optional sections (``[motor]``, ``[sensors]``: the
     parameters of :data:`derive.params.OPTION_SECTIONS`) as (name, value, source), in declaration order.
     ``geometry`` is the rotor geometry the file declares, or None (the models' built-in layouts).
+
+    Two kinds of value need no entry: the inertia tensor's off-diagonal entries
+    (:data:`derive.params.INERTIA_PRODUCTS`, optional in ``[parameters]``) are 0 where not given, and
+    each rotor's thrust scale ``Ct<i>`` (:func:`derive.params.thrust_scales`) is the geometry's ``Ct``
+    of rotor i.
     """
 
     name: str
@@ -112,22 +126,42 @@ class Airframe:
     options: tuple[tuple[str, float, str], ...] = ()
     geometry: Geometry | None = None
 
-    def __getitem__(self, key: str) -> float:
+    def _entry(self, key: str) -> tuple[float, str] | None:
+        """The value of ``key`` and where it comes from, or None where the airframe has none."""
         names = [q.name for q in PARAMS]
         if key in names:
-            return self.values[names.index(key)]
-        for name, value, _ in self.options:
+            return self.values[names.index(key)], self.sources[names.index(key)]
+        for name, value, source in self.options:
             if name == key:
-                return value
-        known = names + [name for name, _, _ in self.options]
-        raise KeyError(f"airframe {shown(self.name)} has no parameter {shown(key)}; it has {known}")
+                return value, source
+        if key in {q.name for q in INERTIA_PRODUCTS}:
+            return 0.0, "not given: principal axes along the body axes"
+        rotor = key.removeprefix("Ct")
+        if self.geometry is not None and key.startswith("Ct") and rotor.isdigit():
+            i = int(rotor) - 1
+            if 0 <= i < len(self.geometry.rotors):
+                r = self.geometry.rotors[i]
+                return float(r.Ct), f"geometry {self.geometry.name}, rotor {i + 1} ({r.name})"
+        return None
+
+    def __getitem__(self, key: str) -> float:
+        entry = self._entry(key)
+        if entry is None:
+            known = [q.name for q in PARAMS] + [name for name, _, _ in self.options]
+            raise KeyError(f"airframe {shown(self.name)} has no parameter {shown(key)}; it has {known}")
+        return entry[0]
 
     def source(self, key: str) -> str:
         """Where the value of ``key`` comes from."""
-        names = [q.name for q in PARAMS]
-        if key in names:
-            return self.sources[names.index(key)]
-        return next(source for name, _, source in self.options if name == key)
+        entry = self._entry(key)
+        if entry is None:
+            raise KeyError(f"airframe {shown(self.name)} has no parameter {shown(key)}")
+        return entry[1]
+
+    @property
+    def rotor_count(self) -> int:
+        """The number of rotors: the geometry's, or the four of the built-in layouts."""
+        return 4 if self.geometry is None else len(self.geometry.rotors)
 
     def values_for(self, params: tuple) -> tuple[float, ...]:
         """The values of a model's parameter vector (its ``params``, base and option parameters).
@@ -143,6 +177,13 @@ class Airframe:
                 out.append(self[q.name])
             except KeyError:
                 section = next((s for s, ps in OPTION_SECTIONS.items() if q.name in {p.name for p in ps}), None)
+                if section is None and q.name.startswith("Ct"):
+                    rotors_ = "no geometry" if self.geometry is None else f"{self.rotor_count} rotors"
+                    raise AirframeError(
+                        f"airframe {shown(self.name)} has no value for {q.name}: the model's rotor thrust scales "
+                        f"come from the airframe's rotor geometry, and it declares {rotors_} ([[rotors]] or geometry = "
+                        "{ file = ..., scale = ... })"
+                    ) from None
                 raise AirframeError(
                     f"airframe {shown(self.name)} has no value for {q.name}: the model needs the "
                     f"[{section}] section ({', '.join(p.name for p in OPTION_SECTIONS.get(section, ()))})"
@@ -150,8 +191,9 @@ class Airframe:
         return tuple(out)
 
     def hover_speed(self) -> float:
-        """Rotor speed (rad/s) at which four rotors carry the weight: sqrt(m g / (4 b))."""
-        return hover_speed(self["m"], self["g"], self["b"])
+        """Rotor speed (rad/s) at which its rotors (four, or the geometry's N) carry the weight with equal
+        speeds as if they thrust straight up: sqrt(m g / (N b))."""
+        return hover_speed(self["m"], self["g"], self["b"], self.rotor_count)
 
 
 def _dimension_of(unit: str) -> str | None:
@@ -241,6 +283,10 @@ def _check_interval(where: str, interval: object, value: float, unit: str) -> No
 
 def _check_inertia(origin: str, frame: Airframe) -> None:
     ixx, iyy, izz = frame["Ixx"], frame["Iyy"], frame["Izz"]
+    ixy, ixz, iyz = (frame[q.name] for q in INERTIA_PRODUCTS)
+    if (ixy, ixz, iyz) != (0.0, 0.0, 0.0):
+        _check_tensor(origin, ((ixx, ixy, ixz), (ixy, iyy, iyz), (ixz, iyz, izz)))
+        return
     for key, a, b_, c in (("Ixx", ixx, iyy, izz), ("Iyy", iyy, izz, ixx), ("Izz", izz, ixx, iyy)):
         if a > b_ + c:
             raise AirframeError(
@@ -249,12 +295,31 @@ def _check_inertia(origin: str, frame: Airframe) -> None:
             )
 
 
+def _check_tensor(origin: str, tensor: tuple[tuple[float, ...], ...]) -> None:
+    """A full inertia tensor: positive definite, and its principal moments (eigenvalues) obey the
+    triangle inequality every rigid body's do."""
+    moments = np.linalg.eigvalsh(np.array(tensor))
+    given = "parameters.Ixx .. Izz with Ixy, Ixz, Iyz"
+    if moments[0] <= 0:
+        raise AirframeError(
+            f"{origin}: {given}: the inertia tensor is not positive definite (principal moments "
+            f"{', '.join(f'{v:.4g}' for v in moments)} kg m^2); check the signs: Ixy is the tensor's entry, "
+            "-integral(x y dm)"
+        )
+    if moments[2] > moments[0] + moments[1] * (1 + 1e-12):
+        raise AirframeError(
+            f"{origin}: {given}: the largest principal moment {moments[2]:.4g} kg m^2 exceeds the sum of the other "
+            f"two ({moments[0]:.4g} + {moments[1]:.4g}); no rigid body has such an inertia"
+        )
+
+
 def _check_hover(origin: str, frame: Airframe) -> None:
     low, high, reason = HOVER_SPEED_RANGE
     speed = frame.hover_speed()
     if not low <= speed <= high:
         raise AirframeError(
-            f"{origin}: parameters m, g and b give the hover rotor speed sqrt(m g / (4 b)) = {speed:.4g} rad/s, "
+            f"{origin}: parameters m, g and b give the hover rotor speed sqrt(m g / ({frame.rotor_count} b)) = "
+            f"{speed:.4g} rad/s, "
             f"outside the plausible range {_plain(low)} to {_plain(high)} rad/s ({reason}); check b and its unit"
         )
 
@@ -324,10 +389,16 @@ def parse_airframe(data: dict, origin: str, folder: str | os.PathLike[str] | Non
             f"{origin}: parameters must be a table ([parameters] followed by lines such as "
             f"m = {{ value = 0.65, unit = \"kg\", source = \"...\" }}), got {type(table).__name__}"
         )
-    expected = [q.name for q in PARAMS]
-    _check_keys(origin, "parameters", table, expected, f"expected {expected}", f"all of {expected} are required")
+    expected, optional = [q.name for q in PARAMS], [q.name for q in INERTIA_PRODUCTS]
+    _check_keys(
+        origin, "parameters", table, expected, f"expected {expected} (and optionally {optional})",
+        f"all of {expected} are required", optional,
+    )  # fmt: skip
     parsed = [parse_entry(f"{origin}: parameters.{q.name}", q, table[q.name]) for q in PARAMS]
-    options = tuple(o for section in OPTION_SECTIONS if section in data for o in _section(origin, data, section))
+    products = tuple(
+        (q.name, *parse_entry(f"{origin}: parameters.{q.name}", q, table[q.name])) for q in INERTIA_PRODUCTS if q.name in table
+    )
+    options = products + tuple(o for section in OPTION_SECTIONS if section in data for o in _section(origin, data, section))
     try:
         geometry = airframe_geometry(data, origin, Path(origin).parent if folder is None else Path(folder), description)
     except GeometryError as exc:
@@ -342,9 +413,11 @@ def parse_airframe(data: dict, origin: str, folder: str | os.PathLike[str] | Non
     return frame
 
 
-def _check_keys(origin: str, table_name: str, table: dict, expected: list[str], holds: str, needs: str) -> None:
-    """Every key of ``table`` is one of ``expected`` and every one of them is there."""
-    extra = sorted(set(table) - set(expected))
+def _check_keys(
+    origin: str, table_name: str, table: dict, expected: list[str], holds: str, needs: str, optional: list[str] = ()
+) -> None:
+    """Every key of ``table`` is one of ``expected`` or ``optional``, and every one of ``expected`` is there."""
+    extra = sorted(set(table) - set(expected) - set(optional))
     if extra:
         raise AirframeError(f"{origin}: {table_name}.{extra[0]}: unknown parameter; {holds}")
     missing = [k for k in expected if k not in table]
