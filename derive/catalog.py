@@ -22,7 +22,7 @@ from derive.wording import did_you_mean, shown
 
 __all__ = [
     "ALL_MODELS", "BASE_MODELS", "DC_AIRFRAME", "GENERATED_GEOMETRY_MODELS", "GEOMETRY_AIRFRAMES", "GEOMETRY_MODELS",
-    "REAL_WORLD", "build", "check_options", "custom", "default_airframe", "geometry_model",
+    "KNOWN_MODELS", "REAL_WORLD", "build", "check_options", "custom", "default_airframe", "geometry_model",
 ]  # fmt: skip
 
 #: The built-in airframes with a rotor geometry, by the geometry's name: their models are named
@@ -41,6 +41,8 @@ REAL_WORLD: dict[str, tuple[str, tuple[str, ...]]] = {
     "quat_x_dc": ("quat_x", ("dc", "wind", "imu", "rpm")),
 }
 ALL_MODELS = physics.MODEL_NAMES + tuple(REAL_WORLD) + GENERATED_GEOMETRY_MODELS
+#: Every model :func:`build` knows: :data:`ALL_MODELS`, then the geometry models not generated.
+KNOWN_MODELS = ALL_MODELS + tuple(m for m in BASE_MODELS if m not in ALL_MODELS)
 #: The airframe of the models with a DC-motor option (the only built-in one with motor and battery
 #: data: the seed's companion tutorial's); every other model takes the default airframe.
 DC_AIRFRAME = "ferry_tutorial"
@@ -78,8 +80,9 @@ def build(name: str) -> Model:
         return options.real_world(physics.build_model(base), chosen, name)
     if name in BASE_MODELS:
         return _base(name)
-    known = ALL_MODELS + tuple(m for m in BASE_MODELS if m not in ALL_MODELS)
-    raise ValueError(f"unknown model {shown(name)}{did_you_mean(name, known)}; choose from {', '.join(known)}")
+    raise ValueError(
+        f"unknown model {shown(name)}{did_you_mean(name, KNOWN_MODELS)}; choose from {', '.join(KNOWN_MODELS)}"
+    )
 
 
 def check_options(base: str, chosen: Sequence[str]) -> None:

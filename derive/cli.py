@@ -36,10 +36,11 @@ from derive.airframes import (
 )
 from derive.analysis import Comparison, Linearization, OperatingPoint
 from derive.catalog import ALL_MODELS, BASE_MODELS
+from derive.geometry import GeometryError, load_geometry
 from derive.manifest import all_outputs, outputs_for
 from derive.model import Model
-from derive.options import OPTIONS
-from derive.physics import MODEL_NAMES, build_model
+from derive.options import OPTIONS, real_world
+from derive.physics import GEOMETRY_VARIANTS, MODEL_NAMES, build_model, derive_model
 from derive.render import Output
 from derive.sim.errors import ScenarioError, SimulationError
 from derive.wording import did_you_mean, shown
@@ -208,7 +209,7 @@ def _fmu_folder(text: str) -> Path:
 def _selected_models(names: Sequence[str] | None) -> tuple[str, ...]:
     if not names:
         return ALL_MODELS
-    return tuple(n for n in ALL_MODELS if n in set(names))  # the usual order, each once
+    return tuple(n for n in catalog.KNOWN_MODELS if n in set(names))  # the usual order, each once
 
 
 #: generate and check render the models in one process per usable core (derive.manifest.outputs_for).
@@ -218,6 +219,8 @@ _JOBS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os
 def _built_models(args: argparse.Namespace) -> list[Model]:
     """The models of ``--model`` (default: all), or with ``--options`` the base models of
     ``--model`` with those options (:func:`derive.catalog.custom`)."""
+    if getattr(args, "geometry", None) is not None:
+        return _geometry_models(args)
     models = _selected_models(args.model)
     if args.options is None:
         return [catalog.build(m) for m in models]
@@ -228,6 +231,19 @@ def _built_models(args: argparse.Namespace) -> list[Model]:
             + (f", not {', '.join(bases)}" if bases else "")
         )
     return [catalog.custom(m, args.options) for m in models]
+
+
+def _geometry_models(args: argparse.Namespace) -> list[Model]:
+    """``generate --geometry FILE [--scale S] [--variant V] [--options LIST]``: the models of a PX4
+    geometry file, ``<variant>_<file stem>`` (with ``_<options>``), both geometry variants by default."""
+    if args.model:
+        raise UsageError("--geometry derives the models of a geometry file: give --variant, not --model")
+    geometry = load_geometry(args.geometry, args.scale)
+    models = [derive_model(v, geometry) for v in args.variant or GEOMETRY_VARIANTS]
+    if args.options is None:
+        return models
+    catalog.check_options(MODEL_NAMES[0], args.options)
+    return [real_world(m, args.options, "_".join((m.name, *args.options))) for m in models]
 
 
 def _relocated(outputs: list[Output]) -> list[Output]:
@@ -387,6 +403,18 @@ def _generate(args: argparse.Namespace) -> int:
     # None: each model its own default airframe (derive.catalog.default_airframe), as make derive does.
     airframe = None if args.airframe is None else resolve_airframe(args.airframe)
     models = _selected_models(args.model)
+    if args.geometry is None and (args.scale is not None or args.variant):
+        raise UsageError("--scale and --variant apply to --geometry FILE")
+    if args.geometry is not None:
+        if args.out is None:
+            raise UsageError(
+                "--geometry makes new models: write them to a folder of their own with --out DIR"
+            )
+        # The geometry file's rotors with the airframe's values (default: the default airframe's).
+        args.scale = 1 if args.scale is None else args.scale
+        airframe = (airframe or builtin_airframe(DEFAULT_AIRFRAME)).with_geometry(
+            load_geometry(args.geometry, args.scale)
+        )
     if args.options is not None and args.out is None:
         raise UsageError("--options makes new models: write them to a folder of their own with --out DIR")
     if args.out is not None:
@@ -443,7 +471,9 @@ def _fragment_path(text: str) -> Path:
         raise UsageError("--out is empty: give the fragment's file, e.g. --out build/identified.toml")
     path = Path(text)
     if path.is_dir():
-        raise UsageError(f"--out {text}: is a folder; give the fragment's file, e.g. {path / 'identified.toml'}")
+        raise UsageError(
+            f"--out {text}: is a folder; give the fragment's file, e.g. {path / 'identified.toml'}"
+        )
     blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
     if blocking is not None:
         raise UsageError(f"--out {text}: {blocking} exists and is not a folder")
@@ -456,7 +486,9 @@ def _identify(args: argparse.Namespace) -> int:
 
     out = _fragment_path(args.out)
     folder = out.parent if args.figures is None else Path(args.figures)
-    if not args.no_figures and (blocking := next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), None)):
+    if not args.no_figures and (
+        blocking := next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), None)
+    ):
         raise UsageError(f"--figures {folder}: {blocking} exists and is not a folder")
     if args.base is not None and args.base not in AIRFRAMES and not Path(args.base).is_file():
         raise UsageError(
@@ -464,7 +496,9 @@ def _identify(args: argparse.Namespace) -> int:
             "and no such parameter file"
         )
     try:
-        result = identify(args.log, samples=args.samples, speed=args.speed, poles=args.poles, esc_range=args.esc_range)
+        result = identify(
+            args.log, samples=args.samples, speed=args.speed, poles=args.poles, esc_range=args.esc_range
+        )
     except LogError as exc:
         raise UsageError(str(exc)) from None
     written, left_out = fragment.write_fragment(result, out, args.base)
@@ -597,14 +631,26 @@ def format_linearization(lin: Linearization, op: OperatingPoint) -> str:
 # -- the parser ------------------------------------------------------------------------------------
 
 
-def _airframe_option(cmd: argparse.ArgumentParser, help_text: str, default: str | None = DEFAULT_AIRFRAME) -> None:
+def _airframe_option(
+    cmd: argparse.ArgumentParser, help_text: str, default: str | None = DEFAULT_AIRFRAME
+) -> None:
     cmd.add_argument("--airframe", default=default, metavar="NAME|FILE", help=help_text)
+
+
+def _positive_scale(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{shown(text)} is not a number (the arm in m, e.g. 0.25)") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{shown(text)}: the scale must be a positive number of metres")
+    return value
 
 
 def _model_selection_options(cmd: argparse.ArgumentParser, what_options_make: str) -> None:
     """``--model`` (repeatable) and ``--options``, read by :func:`_built_models`."""
     cmd.add_argument(
-        "--model", action="append", type=_one_of(ALL_MODELS, "model"), metavar="NAME",
+        "--model", action="append", type=_one_of(catalog.KNOWN_MODELS, "model"), metavar="NAME",
         help=f"only this model (repeatable; default: all of {', '.join(ALL_MODELS)})",
     )  # fmt: skip
     cmd.add_argument(
@@ -622,7 +668,9 @@ def _operating_point_options(cmd: argparse.ArgumentParser) -> None:
         "--heading-deg", type=_heading, default=0.0,
         help="heading = yaw in degrees, reduced to (-180, 180] (default: 0)",
     )  # fmt: skip
-    _airframe_option(cmd, f"built-in airframe {', '.join(AIRFRAMES)} or a TOML file (default: {DEFAULT_AIRFRAME})")
+    _airframe_option(
+        cmd, f"built-in airframe {', '.join(AIRFRAMES)} or a TOML file (default: {DEFAULT_AIRFRAME})"
+    )
 
 
 class _Parser(argparse.ArgumentParser):
@@ -669,23 +717,53 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
         default=None,
     )
     _model_selection_options(gen, "writes <model>_<options> with --out")
+    gen.add_argument(
+        "--geometry", default=None, metavar="FILE",
+        help="derive the models of a PX4 geometry file (rotor positions, axes, spins), <variant>_<file stem>, "
+        "with --out; the airframe's values with the file's rotors",
+    )  # fmt: skip
+    gen.add_argument(
+        "--scale", type=_positive_scale, default=None, metavar="S",
+        help="with --geometry: multiply the file's positions by S (PX4 normalizes some files to a unit arm: S is the arm in m)",
+    )  # fmt: skip
+    gen.add_argument(
+        "--variant", action="append", choices=GEOMETRY_VARIANTS, default=None,
+        help=f"with --geometry: only this variant (repeatable; default: {' and '.join(GEOMETRY_VARIANTS)})",
+    )  # fmt: skip
     gen.set_defaults(func=_generate)
     chk = sub.add_parser("check", help="fail when generated files differ from a fresh derivation")
     chk.add_argument("--root", default=".", help="repository root to compare (default: .)")
-    _airframe_option(chk, "the airframe the committed files were made with (default: each model's own)", default=None)
+    _airframe_option(
+        chk, "the airframe the committed files were made with (default: each model's own)", default=None
+    )
     chk.set_defaults(func=_check)
     lin = sub.add_parser("linearize", help="trim a model and print A, B (and the ZOH pair) and eigenvalues")
-    lin.add_argument("model", type=_one_of(MODEL_NAMES, "model"), metavar="MODEL", help=f"one of {', '.join(MODEL_NAMES)}")
+    lin.add_argument(
+        "model", type=_one_of(MODEL_NAMES, "model"), metavar="MODEL", help=f"one of {', '.join(MODEL_NAMES)}"
+    )
     _operating_point_options(lin)
-    lin.add_argument("--dt", type=_positive, default=None, help="also print the zero-order-hold pair for dt (s)")
+    lin.add_argument(
+        "--dt", type=_positive, default=None, help="also print the zero-order-hold pair for dt (s)"
+    )
     lin.add_argument("--max-rotor-speed", type=_positive, default=None, help="rotor-speed limit in rad/s")
     lin.set_defaults(func=_linearize)
-    cmp = sub.add_parser("compare", help="linearize two models at one flight condition; exit 1 if they differ")
-    cmp.add_argument("first", type=_one_of(MODEL_NAMES, "model"), metavar="FIRST", help=f"a model: {', '.join(MODEL_NAMES)}")
-    cmp.add_argument("second", type=_one_of(MODEL_NAMES, "model"), metavar="SECOND", help="another model (or the same)")
+    cmp = sub.add_parser(
+        "compare", help="linearize two models at one flight condition; exit 1 if they differ"
+    )
+    cmp.add_argument(
+        "first",
+        type=_one_of(MODEL_NAMES, "model"),
+        metavar="FIRST",
+        help=f"a model: {', '.join(MODEL_NAMES)}",
+    )
+    cmp.add_argument(
+        "second", type=_one_of(MODEL_NAMES, "model"), metavar="SECOND", help="another model (or the same)"
+    )
     _operating_point_options(cmp)
     cmp.add_argument("--rtol", type=_tolerance, default=1e-8, help="relative tolerance, >= 0 (default: 1e-8)")
-    cmp.add_argument("--atol", type=_tolerance, default=1e-10, help="absolute tolerance, >= 0 (default: 1e-10)")
+    cmp.add_argument(
+        "--atol", type=_tolerance, default=1e-10, help="absolute tolerance, >= 0 (default: 1e-10)"
+    )
     cmp.set_defaults(func=_compare)
     sim = sub.add_parser(
         "simulate", help="fly a scenario (shipped name or TOML file); write its CSV and figures",
@@ -693,7 +771,9 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
         "input and output by its generated name) and DIR/<scenario>_*.png.",
     )  # fmt: skip
     sim.add_argument("scenario", metavar="SCENARIO", help="a shipped scenario's name or a scenario TOML file")
-    sim.add_argument("--out", default="build/flights", metavar="DIR", help="output folder (default: build/flights)")
+    sim.add_argument(
+        "--out", default="build/flights", metavar="DIR", help="output folder (default: build/flights)"
+    )
     what = sim.add_mutually_exclusive_group()
     what.add_argument("--no-figures", action="store_true", help="write only the CSV")
     what.add_argument("--no-csv", action="store_true", help="write only the figures (make figures)")
@@ -727,14 +807,18 @@ def _identify_parser(sub: argparse._SubParsersAction) -> None:
         "loader merges (SI units, ci95, sources), and figures of each fit (FRAGMENT's stem + _thrust.png, ...).",
     )  # fmt: skip
     idf.add_argument("log", metavar="LOG", help="the thrust-stand log (.csv)")
-    idf.add_argument("--out", required=True, metavar="FRAGMENT", help="the fragment to write (.toml), atomically")
+    idf.add_argument(
+        "--out", required=True, metavar="FRAGMENT", help="the fragment to write (.toml), atomically"
+    )
     idf.add_argument(
         "--base", default=None, metavar="NAME|FILE",
         help=f"the airframe the fragment is for ({', '.join(AIRFRAMES)} or a TOML file): written as its base key, "
         "so that FRAGMENT loads as an airframe; the merged airframe is checked before anything is written",
     )  # fmt: skip
     where = idf.add_mutually_exclusive_group()
-    where.add_argument("--figures", default=None, metavar="DIR", help="folder of the figures (default: FRAGMENT's)")
+    where.add_argument(
+        "--figures", default=None, metavar="DIR", help="folder of the figures (default: FRAGMENT's)"
+    )
     where.add_argument("--no-figures", action="store_true", help="write only the fragment")
     idf.add_argument("--samples", choices=("auto", "ramp", "plateaus"), default="auto",
                      help="ramp: every sample where the rotor turns; plateaus: the steady samples of an ESC "
@@ -776,7 +860,15 @@ def _run(args: argparse.Namespace) -> int:
         # Overflow in a trim far outside the flight envelope is reported as a TrimError, not as warnings.
         with np.errstate(all="ignore"):
             return args.func(args)
-    except (UsageError, AirframeError, analysis.TrimError, analysis.LayoutError, ScenarioError, SimulationError) as exc:
+    except (
+        UsageError,
+        AirframeError,
+        analysis.TrimError,
+        analysis.LayoutError,
+        ScenarioError,
+        SimulationError,
+        GeometryError,
+    ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader of our output stopped early (``| head``): not an error of ours

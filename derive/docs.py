@@ -96,7 +96,8 @@ def equations_document(
         }
         for e in errata()
     ]
-    first = models[0]
+    # The conventions section shows the paper's layouts: a model of one, or the built-in quat_x.
+    first = next((m for m in models if m.layout in rotors.LAYOUT_NAMES), None) or physics.build_model("quat_x")
     layouts = {m.layout: m for m in models}
     option_params = []
     for section, qs in OPTION_SECTIONS.items():

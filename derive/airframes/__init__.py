@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
@@ -157,6 +157,12 @@ class Airframe:
         if entry is None:
             raise KeyError(f"airframe {shown(self.name)} has no parameter {shown(key)}")
         return entry[1]
+
+    def with_geometry(self, geometry: Geometry) -> Airframe:
+        """This airframe's values on another rotor geometry (its rotors' Ct and count), checked again."""
+        frame = replace(self, geometry=geometry)
+        _check_hover(f"airframe {shown(self.name)} on geometry {geometry.name}", frame)
+        return frame
 
     @property
     def rotor_count(self) -> int:
