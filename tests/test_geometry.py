@@ -34,14 +34,15 @@ SHIPPED = ROOT / "derive" / "geometries"
 b, d, l, m, g = S("b"), S("d"), S("l"), S("m"), S("g")
 
 
-def px4_matrix(path: Path) -> np.ndarray:
+def px4_matrix(path: Path, scale: float = 1.0) -> np.ndarray:
     """PX4's 6 x N matrix of a geometry file, typed from PX4-Autopilot's Tools/px_generate_mixers.py
     (parse_geometry_toml, geometry_to_thrust_matrix, geometry_to_torque_matrix): a rotor's missing
     fields come from [rotor_default]; with the axis normalized, thrust = Ct a and torque = Ct (r x a)
-    - Cm a dir, dir = +1 for CCW, -1 for CW. PX4 stacks torque over thrust; here force comes first."""
+    - Cm a dir, dir = +1 for CCW, -1 for CW. PX4 stacks torque over thrust; here force comes first.
+    ``scale`` multiplies the positions (PX4's tool takes none: its files are in metres or normalized)."""
     data = tomllib.loads(path.read_text(encoding="utf-8"))
     rotors_ = [{**data.get("rotor_default", {}), **r} for r in data["rotors"]]
-    position = np.array([r["position"] for r in rotors_], dtype=float)
+    position = scale * np.array([r["position"] for r in rotors_], dtype=float)
     axis = np.array([r["axis"] for r in rotors_], dtype=float)
     axis /= np.linalg.norm(axis, axis=1)[:, np.newaxis]
     spin = np.array([[1.0 if r["direction"].upper() == "CCW" else -1.0] for r in rotors_])

@@ -113,21 +113,36 @@ def _initial_guess(model: Model, p: np.ndarray, speed: float, heading: float) ->
     return np.array([phi, theta, *[math.sqrt(thrust / (4 * b))] * 4])  # U1 = b (O1^2 + ... + O4^2)
 
 
+def _allocated_speeds(model: Model, p: np.ndarray, generalized: ca.SX) -> ca.SX:
+    """Rotor speeds ``sqrt(allocation U)`` of an over-actuated model (more than four rotors): the
+    minimum-norm squared speeds (:attr:`derive.model.Model.allocation`) of the generalized inputs U1..U4,
+    the one trim among the many that spreads the load as evenly as the geometry allows (equal speeds
+    where it is symmetric)."""
+    allocation = np.array(sp.Matrix(model.allocation).xreplace(dict(zip(model.p, p))), dtype=float)
+    return ca.sqrt(ca.mtimes(ca.DM(allocation), generalized))
+
+
 def _solve_trim(model: Model, p: np.ndarray, speed: float, heading: float) -> tuple[np.ndarray, np.ndarray]:
-    """Newton on the six accelerations (velocity and rate rows) in phi, theta and four rotor speeds."""
-    if model.nu != 4:
+    """Newton on the six accelerations (velocity and rate rows) in phi, theta and four rotor speeds, or,
+    with more rotors (the inputs their speeds), in phi, theta and U1..U4 (:func:`_allocated_speeds`)."""
+    over = model.nu > 4 and model.nu == model.nrotors and model.rotor_commands == model.u
+    if model.nu != 4 and not over:
         raise ValueError(f"{model.name}: trim solves for four rotor speeds; this model has {model.nu} inputs")
     fns = casadi_backend.functions(model, compiled=False)
     z = ca.SX.sym("z", 6)
     velocity = [speed * math.cos(heading), speed * math.sin(heading), 0.0]
     x = _steady_state(model, z[0], z[1], heading, velocity)
     rows = [i for i, name in enumerate(model.state_names) if name in _VELOCITY + _RATES]
-    residual = fns["f"](x, z[2:], ca.DM(p))[rows]
+    u = _allocated_speeds(model, p, z[2:]) if over else z[2:]
+    residual = fns["f"](x, u, ca.DM(p))[rows]
     solver = ca.rootfinder(
         f"{model.name}_trim", "newton", {"x": z, "g": residual}, {"abstol": 1e-12, "max_iter": 50}
     )
     guess = _initial_guess(model, p, speed, heading)
     _check_guess(model, guess, speed, heading)
+    if over:  # U1 the thrust the four equal speeds of the guess give, no moments
+        b = p[model.param_names.index("b")]
+        guess = np.array([guess[0], guess[1], 4 * b * guess[2] ** 2, 0.0, 0.0, 0.0])
     try:
         solution = np.asarray(solver(guess, []).full()).ravel()
     except RuntimeError:
@@ -136,7 +151,9 @@ def _solve_trim(model: Model, p: np.ndarray, speed: float, heading: float) -> tu
             "from the consistent-rotation guess"
         ) from None
     state = ca.Function("state", [z], [x])
-    return np.asarray(state(solution).full()).ravel(), solution
+    speeds = ca.Function("speeds", [z], [u])
+    inputs = np.asarray(speeds(solution).full()).ravel()
+    return np.asarray(state(solution).full()).ravel(), np.concatenate([solution[:2], inputs])
 
 
 def _check_guess(model: Model, guess: np.ndarray, speed: float, heading: float) -> None:
@@ -183,7 +200,7 @@ def _check_trim(model: Model, p: np.ndarray, op: OperatingPoint, max_rotor_speed
         raise TrimError(
             f"{model.name}: no trim at {where} under the rotor-speed limit {max_rotor_speed:g} rad/s: "
             f"steady flight needs {needed:.4g} N of thrust (rotor speeds up to {np.max(op.u):.1f} rad/s), "
-            f"but four rotors at the limit give at most {limit_thrust:.4g} N"
+            f"but {model.nu} rotors at the limit give at most {limit_thrust:.4g} N"
         )
 
 
@@ -246,7 +263,7 @@ def hover_point(model: Model, p: Sequence[float], soc: float = 1.0) -> tuple[np.
     """
     p = np.asarray(p, dtype=float)
     commands = [model.input_index(name) for name in command_names(model)]
-    speeds_are_inputs = model.rotor_speeds.free_symbols <= set(model.u) and model.nu == model.nrotors == 4
+    speeds_are_inputs = model.rotor_speeds.free_symbols <= set(model.u) and model.nu == model.nrotors
     if speeds_are_inputs:
         op = hover(model, p)
         return op.x, op.u
@@ -254,15 +271,20 @@ def hover_point(model: Model, p: Sequence[float], soc: float = 1.0) -> tuple[np.
     mechanics = set(_POSITION + _VELOCITY + _EULER + _QUATERNION + _RATES)
     extra = [i for i, name in enumerate(names) if name not in mechanics and name not in DROPPED_STATES]
     rows = [model.index("Z_dot")] + [model.index(n) for n in model.rate_names] + extra
-    if len(rows) != len(extra) + len(commands):
+    # More speed commands than accelerations to hold (six or eight rotors): the commands are the
+    # allocated speeds of U1..U4 (:func:`_allocated_speeds`), four unknowns.
+    over = len(commands) > len(rows) - len(extra) and model.rotor_commands is not None
+    free = len(rows) - len(extra) if over else len(commands)
+    if len(rows) != len(extra) + free:
         raise ValueError(
             f"{model.name}: hover needs as many commands as constraints: {len(commands)} commands for "
             f"{len(rows) - len(extra)} accelerations"
         )
-    z = ca.SX.sym("z", len(extra) + len(commands))
+    z = ca.SX.sym("z", len(extra) + free)
     base = _hover_state(model, soc)
     x = ca.vertcat(*(z[extra.index(i)] if i in extra else base[i] for i in range(model.nx)))
-    u = ca.vertcat(*(z[len(extra) + commands.index(j)] if j in commands else 0.0 for j in range(model.nu)))
+    chosen = _allocated_speeds(model, p, z[len(extra) :]) if over else z[len(extra) :]
+    u = ca.vertcat(*(chosen[commands.index(j)] if j in commands else 0.0 for j in range(model.nu)))
     fns = casadi_backend.functions(model, compiled=False)
     residual = fns["f"](x, u, ca.DM(p))[rows]
     # abstol 1e-9: a DC motor's row is its torque balance over Jr, terms of 1e4 rad/s^2 on the
@@ -271,12 +293,15 @@ def hover_point(model: Model, p: Sequence[float], soc: float = 1.0) -> tuple[np.
         f"{model.name}_hover", "newton", {"x": z, "g": residual}, {"abstol": 1e-9, "max_iter": 50}
     )
     guess = _hover_guess(model, p, base, extra, commands)
+    if over:
+        guess = np.concatenate([guess[: len(extra)], [p[model.param_names.index("m")] * p[model.param_names.index("g")], 0, 0, 0]])
     try:
         solution = np.asarray(solver(guess, []).full()).ravel()
     except RuntimeError:
         raise TrimError(f"{model.name}: no hover found: Newton's method did not converge") from None
     x0, u0 = base.copy(), np.zeros(model.nu)
-    x0[extra], u0[commands] = solution[: len(extra)], solution[len(extra) :]
+    x0[extra] = solution[: len(extra)]
+    u0[commands] = np.asarray(ca.Function("u", [z], [chosen])(solution).full()).ravel()
     xdot = np.asarray(fns["f"](x0, u0, p).full()).ravel()
     steady = [i for i, name in enumerate(names) if name not in DROPPED_STATES]
     if not np.all(np.abs(xdot[steady]) <= 1e-9 * np.maximum(1.0, np.abs(x0[steady]))):
