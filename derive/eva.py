@@ -45,7 +45,15 @@ from derive import codegen, functions, printing, render
 from derive.airframes import Airframe
 from derive.controllers.system import DiscreteSystem, input_source
 from derive.model import Model, Quantity
-from derive.params import NARROWED_BY_SECTION, OPTION_SECTIONS, PARAMS, option_parameters, parameter
+from derive.params import (
+    INERTIA_PRODUCTS,
+    NARROWED_BY_SECTION,
+    OPTION_SECTIONS,
+    PARAMS,
+    option_parameters,
+    parameter,
+    thrust_scales,
+)
 
 __all__ = [
     "CONTROLLER_OPTIONS",
@@ -158,14 +166,28 @@ EULER_FLOAT_STEP_JACOBIANS = {
 }
 
 
+#: The off-diagonal inertia entries of the geometry models are proven at 0 (a symmetric frame): Euler's
+#: equation divides by the tensor's determinant, which an interval analysis of independent entries
+#: cannot keep away from 0 once the products may be non-zero (no relational domain ties them to the
+#: moments); positive definiteness is the airframe loader's check instead.
+INERTIA_PRODUCT_RANGE = Range(
+    0.0, 0.0, "products of inertia 0: independent intervals cannot bound a full tensor's determinant away from 0"
+)
+
+
 def _parameter_ranges(model: Model) -> dict[str, Range]:
-    """What the airframe loader accepts for each of ``model``'s parameters."""
-    declared = {p.name: p for p in (*PARAMS, *(p for section in OPTION_SECTIONS.values() for p in section))}
+    """What the airframe loader accepts for each of ``model``'s parameters (the products of inertia:
+    :data:`INERTIA_PRODUCT_RANGE`)."""
+    declared = {
+        p.name: p
+        for p in (*PARAMS, *(p for section in OPTION_SECTIONS.values() for p in section), *thrust_scales(model.nrotors))
+    }
     names = {q.name for q in model.params}
     for section, narrowed in NARROWED_BY_SECTION.items():
         if names & {p.name for p in OPTION_SECTIONS[section]}:
             declared.update({p.name: p for p in narrowed})
-    return {n: Range(p.low, p.high, p.reason) for n, p in declared.items()}
+    ranges = {n: Range(p.low, p.high, p.reason) for n, p in declared.items()}
+    return ranges | {q.name: INERTIA_PRODUCT_RANGE for q in INERTIA_PRODUCTS}
 
 
 def envelope(model: Model) -> dict[str, list[Range]]:

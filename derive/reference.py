@@ -21,6 +21,7 @@ import sympy as sp
 
 from derive.functions import FUNCTIONS, Function, by_name
 from derive.model import QUATERNION_MIN_NORM2, Model
+from derive.params import INERTIA_PRODUCTS
 
 __all__ = [
     "DT",
@@ -254,7 +255,8 @@ def random_points(
     circle with pitch kept within +-1.5 rad, or a uniformly random unit quaternion; rotor speeds
     (inputs, or states of a motor model) and rotor-speed commands uniform in ``rotor_speeds`` (rad/s);
     wind N(0, 5 m/s); parameters ``nominal`` times a factor uniform in ``param_scale``, each drawn
-    independently, and signed ones (sensor biases) ``nominal`` plus N(0, 0.1). A state or input
+    independently, signed ones (sensor biases) ``nominal`` plus N(0, 0.1), and products of inertia
+    uniform within 0.2 of the smallest drawn principal moment (a positive definite tensor). A state or input
     this sampler does not know is an error, so a new option must say how to sample it.
     """
     rng = np.random.default_rng(seed)
@@ -286,13 +288,20 @@ def random_points(
         x[coils] = rng.normal(0, 10, (len(coils), n))
     if model.has_states("soc"):
         x[model.index("soc")] = rng.uniform(0.0, 1.0, n)
-    signed = [i for i, q in enumerate(model.params) if getattr(q, "signed", False)]
+    products = [i for i, q in enumerate(model.params) if q.name in _PRODUCTS]
+    signed = [i for i, q in enumerate(model.params) if getattr(q, "signed", False) and i not in products]
     if signed:
         p[signed] = np.asarray(nominal, dtype=float)[signed, None] + rng.normal(0, 0.1, (len(signed), n))
+    if products:  # within 0.2 of the smallest moment: diagonally dominant, so a physical (definite) tensor
+        smallest = p[[model.param_names.index(k) for k in ("Ixx", "Iyy", "Izz")]].min(axis=0)
+        p[products] = smallest * rng.uniform(-0.2, 0.2, (len(products), n))
     unknown = [model.state_names[i] for i in range(model.nx) if np.isnan(x[i]).any()]
     if unknown:
         raise ValueError(f"{model.name}: random_points does not know how to sample the state(s) {unknown}")
     return x, u, p
+
+
+_PRODUCTS = frozenset(q.name for q in INERTIA_PRODUCTS)
 
 
 def _rotor_states(model: Model) -> list[int]:

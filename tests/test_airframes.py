@@ -174,9 +174,9 @@ def test_the_hover_speed_in_the_message_is_the_closed_form():
         (lambda: load_airframe(None), r"expected the path of a parameter file \(str or os\.PathLike\), got None"),
         (lambda: load_airframe(42), r"expected the path of a parameter file .* got 42"),
         (lambda: parse_airframe(None, "here"), r"here: expected a TOML document \(a dict of name, description, parameters\), got NoneType"),
-        (lambda: load_airframe(""), r"the path of the parameter file is empty; give a TOML file, or load a built-in airframe os4, bresciani, ferry_tutorial"),
-        (lambda: load_airframe("OS4"), r"OS4: no such parameter file \(the built-in airframes os4, bresciani, ferry_tutorial are loaded with builtin_airframe\(name\)\)"),
-        (lambda: builtin_airframe("OS4"), r'unknown built-in airframe "OS4" \(did you mean "os4"\? names are case-sensitive\); choose from os4, bresciani, ferry_tutorial'),
+        (lambda: load_airframe(""), r"the path of the parameter file is empty; give a TOML file, or load a built-in airframe os4, bresciani, ferry_tutorial, iris, hexa_x, octa_coax"),
+        (lambda: load_airframe("OS4"), r"OS4: no such parameter file \(the built-in airframes os4, bresciani, ferry_tutorial, iris, hexa_x, octa_coax are loaded with builtin_airframe\(name\)\)"),
+        (lambda: builtin_airframe("OS4"), r'unknown built-in airframe "OS4" \(did you mean "os4"\? names are case-sensitive\); choose from os4, bresciani, ferry_tutorial, iris, hexa_x, octa_coax'),
     ],
     ids=["load None", "load int", "parse None", "load empty path", "load a name", "builtin wrong case"],
 )  # fmt: skip

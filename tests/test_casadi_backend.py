@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from derive import casadi_backend as cb
+from derive.functions import by_name
 from derive.physics import MODEL_NAMES, build_model
 from derive.reference import assert_close, random_points, random_steps, reference
 
@@ -202,10 +203,12 @@ def test_batch_matches_single_calls_and_broadcasts_a_single_column(n):
     x, u, _, _ = samples(model, n, seed=7)
     fns = cb.functions(model, compiled=False)
     for function in fns.single:
-        extra = (0.01,) if function.startswith("rk4") else ()
-        batched = cb.evaluate_batch(model, function, x, u, OS4, *extra, compiled=False)
+        # p shared by every point (one column); a function of p alone takes it per point
+        values = {"x": x, "u": u, "p": OS4 if by_name(function).inputs != ("p",) else np.tile(OS4[:, None], n), "dt": 0.01}
+        args = [values[a] for a in by_name(function).inputs]
+        batched = cb.evaluate_batch(model, function, *args, compiled=False)
         for k in (0, n // 2, n - 1):
-            single = fns[function].call([x[:, k], u[:, k], OS4, *extra])
+            single = fns[function].call([a[:, k] if np.ndim(a) == 2 else a for a in args])
             for out, ref in zip(batched, single):
                 point = (
                     out[:, k] if out.ndim == 2 else out[k]
@@ -234,9 +237,11 @@ def test_compiled_and_sx_functions_give_identical_numbers(name, compiler):
     assert compiled.compiled and not sx.compiled
     assert compiled.library.parent == cb.BUILD_DIR
     x, u, p, dt = samples(model, 200, seed=200 + MODEL_NAMES.index(name))
-    assert list(compiled.single) == list(sx.single) == ["f", "jacobians", "rk4", "rk4_jacobians", "parameter_jacobian"]
+    assert list(compiled.single) == list(sx.single) == [
+        "f", "jacobians", "rk4", "rk4_jacobians", "effectiveness", "parameter_jacobian",
+    ]  # fmt: skip
     for function in sx.single:
-        args = (x, u, p, dt) if function.startswith("rk4") else (x, u, p)
+        args = [{"x": x, "u": u, "p": p, "dt": dt}[a] for a in by_name(function).inputs]
         fast = cb.evaluate_batch(model, function, *args)
         slow = cb.evaluate_batch(model, function, *args, compiled=False)
         for a, b in zip(fast, slow):

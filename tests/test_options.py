@@ -16,9 +16,9 @@ import pytest
 import sympy as sp
 from conftest import HOVER, load, nominal
 
-from derive import options
+from derive import catalog, options
+from derive.airframes import builtin_airframe
 from derive.catalog import BASE_MODELS, REAL_WORLD, build
-from derive.physics import build_model
 from derive.reference import random_points
 
 REAL = tuple(name for name, (_, chosen) in REAL_WORLD.items() if "lag" in chosen)  # the motor-lag models
@@ -199,11 +199,12 @@ def test_wind_equal_to_the_vehicle_velocity_cancels_the_air_resistance(name):
 
 @pytest.mark.parametrize("name", BASE_MODELS)
 def test_every_variant_with_an_imu_reads_minus_g_at_hover_zero_in_free_fall_and_its_body_rates(name):
-    """The IMU option on each of the eight base models (the near-hover ones included), evaluated
-    from SymPy: the accelerometer at hover and in free fall, the gyroscope against the textbook
-    ZYX body-rate map (or the body-rate states)."""
-    model = options.imu(build_model(name))
+    """The IMU option on each base model (the near-hover ones and the geometry models included),
+    evaluated from SymPy: the accelerometer at hover and in free fall, the gyroscope against the
+    textbook ZYX body-rate map (or the body-rate states)."""
+    model = options.imu(catalog.build(name))
     p = nominal(model)
+    hover = builtin_airframe(catalog.default_airframe(model)).hover_speed()
     g = p[model.param_names.index("g")]
     h = sp.lambdify([model.x, model.u, model.p], list(model.outputs_eq), "math")
     level = np.zeros(model.nx)
@@ -211,13 +212,13 @@ def test_every_variant_with_an_imu_reads_minus_g_at_hover_zero_in_free_fall_and_
         level[model.index("qw")] = 1.0
     accel = [model.output_names.index(f"accel_{a}") for a in "xyz"]
     gyro = [model.output_names.index(f"gyro_{a}") for a in "xyz"]
-    y = np.array(h(level, [HOVER] * 4, p), dtype=float)
+    y = np.array(h(level, [hover] * model.nu, p), dtype=float)
     np.testing.assert_allclose(y[accel], [0.0, 0.0, -g], rtol=1e-12, atol=1e-12)
     still = p.copy()
     still[[model.param_names.index(k) for k in ("Ax", "Ay", "Az")]] = 0.0
     x, _, _ = random_points(model, 20, seed=31, nominal=p)
     for i in range(x.shape[1]):
-        y = np.array(h(x[:, i], [0.0] * 4, still), dtype=float)
+        y = np.array(h(x[:, i], [0.0] * model.nu, still), dtype=float)
         np.testing.assert_allclose(y[accel], 0.0, atol=1e-12)
         if model.has_states("p", "q", "r"):
             body = x[model.indices("p", "q", "r"), i]

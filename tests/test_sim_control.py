@@ -49,8 +49,8 @@ def value(name: str, param: str) -> float:
 
 
 def hover_speed(name: str) -> float:
-    """sqrt(m g / (4 b)): four equal rotors carrying the weight (typed here, not taken from the code)."""
-    return math.sqrt(value(name, "m") * value(name, "g") / (4 * value(name, "b")))
+    """sqrt(m g / (N b)): N equal rotors carrying the weight (typed here, not taken from the code)."""
+    return math.sqrt(value(name, "m") * value(name, "g") / (build(name).nrotors * value(name, "b")))
 
 
 def f_of(name: str, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -539,8 +539,8 @@ def test_hover_point_is_steady_at_the_hover_speed(name):
     if "soc" in model.state_names:
         assert xdot[model.index("soc")] < 0
     rotor = np.array([x0[model.index(f"Omega{k}")] if f"Omega{k}" in model.state_names
-                      else u0[model.input_index(f"Omega{k}")] for k in range(1, 5)])  # fmt: skip
-    assert rotor == pytest.approx(np.full(4, hover_speed(name)), rel=1e-10)
+                      else u0[model.input_index(f"Omega{k}")] for k in range(1, model.nrotors + 1)])  # fmt: skip
+    assert rotor == pytest.approx(np.full(model.nrotors, hover_speed(name)), rel=1e-10)
     wind = [model.input_index(w) for w in model.input_names if w.startswith("wind_")]
     assert not np.any(u0[wind])
 
