@@ -113,6 +113,8 @@ _ANGLE = Range(-2 * math.pi, 2 * math.pi, "any attitude, and an angle that has w
 _RATE = Range(-50.0, 50.0, "body or Euler-angle rates up to 50 rad/s (2900 deg/s, past racing-drone flips)")
 _SPEED = Range(-100.0, 100.0, "velocities up to 100 m/s along each world axis")
 _OMEGA_MAX = option_parameters("Omega_max")[0].high
+#: The rotor speeds of every model: up to the octocopters' eight.
+_ROTOR_NAMES = tuple(f"Omega{i}" for i in range(1, 9))
 _ROTOR = Range(0.0, _OMEGA_MAX, f"from rest to {_OMEGA_MAX:g} rad/s, the largest Omega_max the loader accepts")
 
 #: The envelope of the states and inputs, by quantity name. A model with a quantity not named here
@@ -123,9 +125,9 @@ QUANTITIES: dict[str, Range] = {
     **dict.fromkeys(("qw", "qx", "qy", "qz"), Range(-1.0, 1.0, "any attitude: each component of a unit quaternion")),
     **dict.fromkeys(("X_dot", "Y_dot", "Z_dot"), _SPEED),
     **dict.fromkeys(("p", "q", "r", "phi_dot", "theta_dot", "psi_dot"), _RATE),
-    **dict.fromkeys(("Omega1", "Omega2", "Omega3", "Omega4"), _ROTOR),
+    **dict.fromkeys(_ROTOR_NAMES, _ROTOR),
     **dict.fromkeys(
-        ("Omega1_cmd", "Omega2_cmd", "Omega3_cmd", "Omega4_cmd"),
+        tuple(f"{n}_cmd" for n in _ROTOR_NAMES),
         Range(-10 * _OMEGA_MAX, 10 * _OMEGA_MAX, "any command up to ten times the largest Omega_max: the model clips it"),
     ),
     **dict.fromkeys(
@@ -153,7 +155,7 @@ STEP_PARAMETER_FACTOR = 2.0
 #: this multiple of the hover speed (a thrust-to-weight ratio of 4).
 STEP_ROTOR_HOVER_MULTIPLE = 2.0
 
-_ROTOR_SPEEDS = {"Omega1", "Omega2", "Omega3", "Omega4"}
+_ROTOR_SPEEDS = set(_ROTOR_NAMES)
 
 #: The float step Jacobians of a model whose Euler-rate map divides by cos(theta) (``cos_theta_guard``)
 #: are proven on a narrower attitude and rate range: near the singularity each stage multiplies by
@@ -343,7 +345,7 @@ _MEASURED_RATE = Range(
 #: 0 V (a broken sense line, a dead pack) and goes to 1 kV.
 MEASUREMENTS: dict[str, Range] = {
     **dict.fromkeys(("gyro_x", "gyro_y", "gyro_z"), _MEASURED_RATE),
-    **dict.fromkeys(("Omega1_meas", "Omega2_meas", "Omega3_meas", "Omega4_meas"), _ROTOR),
+    **dict.fromkeys((f"{n}_meas" for n in _ROTOR_NAMES), _ROTOR),
     "V_batt": Range(0.0, 1e3, "0 V (a broken sense line, a dead pack) to 1 kV"),
 }  # fmt: skip
 

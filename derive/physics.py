@@ -108,11 +108,16 @@ def inertia_tensor() -> sp.Matrix:
 
 
 def angular_acceleration(inertia_matrix: sp.Matrix, torque: sp.Matrix) -> sp.Matrix:
-    """``I^-1 torque``: row by row for a diagonal ``I``, else the adjugate over the determinant (the
-    determinant of a physical tensor is positive)."""
+    """``I^-1 torque``: row by row for a diagonal ``I``. For a full tensor ``I = D S`` with ``D`` its
+    diagonal and ``S = D^-1 I`` (ones on the diagonal, the products over the moments off it), so
+    ``I^-1 torque = adj(S) (D^-1 torque) / det(S)``: the diagonal frame's rows, mixed by ``S``'s
+    adjugate over a determinant that is 1 when the products vanish, so the arithmetic stays on the
+    scale of the diagonal case (no ``1 / det(I)``, the cube of a small moment)."""
+    rows = sp.Matrix([torque[i] / inertia_matrix[i, i] for i in range(3)])
     if inertia_matrix.is_diagonal():
-        return sp.Matrix([torque[i] / inertia_matrix[i, i] for i in range(3)])
-    return inertia_matrix.adjugate() * torque / inertia_matrix.det()
+        return rows
+    S = sp.Matrix(3, 3, lambda i, j: 1 if i == j else inertia_matrix[i, j] / inertia_matrix[i, i])
+    return S.adjugate() * rows / S.det()
 
 
 def air_resistance(velocity_world: sp.Matrix) -> sp.Matrix:
