@@ -5,7 +5,8 @@ One module per concept (imported on use; nothing here is loaded with :mod:`deriv
 * :mod:`derive.sim.plant`: ``n`` vehicles of a model, stepped by its compiled generated C;
 * :mod:`derive.sim.library`: the model's simulation library (generated C, driver, C loop) and its
   generated controllers' numpy modules, built once and cached;
-* :mod:`derive.sim.events`: the ground and the angle wrapping after every plant step;
+* :mod:`derive.sim.events`: the ground and the angle wrapping after every plant step, and rotor
+  failures;
 * :mod:`derive.sim.engines`: :func:`~derive.sim.engines.simulate`, which picks the loop:
   :mod:`derive.sim.python_loop` (any controller) or :mod:`derive.sim.c_loop` (the built-in ones,
   compiled); :mod:`derive.sim.flight` is what both share (start, recording, battery cut-off) and

@@ -22,9 +22,9 @@ Python loop:
 
 The C then does what the Python loop does, in its order: readings from the outputs at
 the end of the previous interval, the controller, the command limits, motors off past a battery
-cut-off, the record, the plant steps with the wind, the finite check, the cut-off check (each
-vehicle's timer of its time below ``V_cutoff``, and its state of charge: the rule
-:mod:`derive.sim.flight` states). The controllers are the generated ones (:mod:`derive.controllers`):
+cut-off, the rotor failures (the driver's ``sim_fail``, from :func:`derive.sim.events.event_layout`),
+the record, the plant steps with the wind, the finite check, the cut-off check (each vehicle's timer
+of its time below ``V_cutoff``, and its state of charge: the rule :mod:`derive.sim.flight` states). The controllers are the generated ones (:mod:`derive.controllers`):
 the C loop links their C, the Python loop calls their numpy module, both printed from one kernel,
 so the two compute the same operations in the same order (compiled without contraction,
 :data:`derive.sim.library.CFLAGS`). The results equal the Python loop's bit for bit where numpy
@@ -313,13 +313,14 @@ def fly(
         else (np.ascontiguousarray(a, dtype=np.float64) for a in (cutoff.v_cutoff, cutoff.t_cutoff))
     )  # fmt: skip
     covered = None if sensors is None else sensors.covered
+    failures = None if plant.failures is None else np.ascontiguousarray(plant.failures, dtype=np.float64)
     tables = _reference_tables(reference)
     arrays = {"x": x, "u": u, "p": plant.params, "y_true": y_true, "y": y, "low": low, "high": high,
               "own": own, "state": state, "stopped": stopped, "ended": ended,
               "below": below, "x_rec": x_rec, "u_rec": u_rec, "y_rec": y_rec, **tables}  # fmt: skip
     flight = _Flight(
         n=n, first=0, count=n, substeps=substeps, record_every=record_every, flags=plant.flags, dt=dt, rate=rate,
-        controller=kind, covered=_pointer(covered), v_cutoff=_pointer(v_cutoff),
+        controller=kind, covered=_pointer(covered), failure=_pointer(failures), v_cutoff=_pointer(v_cutoff),
         t_cutoff=_pointer(t_cutoff), **{name: a.ctypes.data for name, a in arrays.items()},
     )  # fmt: skip
     sim_fly = library(model).sim_fly

@@ -57,6 +57,7 @@ FLIGHT = (
     ("const double *", "wind", "(steps * substeps, n, 3) wind (m/s, NED) per plant step; NULL: still air"),
     ("const double *", "low", "(n, NCMD) command limits"),
     ("const double *", "high", "(n, NCMD)"),
+    ("const double *", "failure", "(n, NROTORS) when each rotor fails (s; inf: never); NULL: no rotor fails"),
     ("int", "controller", "FLY_OPEN_LOOP, FLY_PID or FLY_LQR"),
     ("const double *", "own", "(n, OL_SIZE | CP_SIZE | LQ_SIZE) each vehicle's commands or controller parameters k"),
     ("double *", "state", "(n, CPS_SIZE) the cascaded PID's memory z, updated in place"),

@@ -3,7 +3,8 @@
 What is simulated is what goes into firmware: the model's generated ``rk4``, ``f``, ``h`` and
 ``allocate``, compiled with a driver into the simulation library of :mod:`derive.sim.library`, which
 calls them for many vehicles and many steps per call and applies the events of
-:mod:`derive.sim.events` (the ground, Euler-angle wrapping) after every step. Without a C compiler,
+:mod:`derive.sim.events` (the ground, Euler-angle wrapping) after every step; its rotor failures are
+applied by the loops, at every control step. Without a C compiler,
 :class:`Plant` says what to install; the ``casadi`` backend (CasADi's virtual machine, with the same
 events in numpy) is there for that case and warns that it is slower.
 """
@@ -23,7 +24,7 @@ from derive import casadi_backend
 from derive.controllers.cascade import command_names, is_throttle
 from derive.model import Model
 from derive.sim.errors import SimulationError
-from derive.sim.events import apply_events, flags_for
+from derive.sim.events import apply_events, failure_times, flags_for
 from derive.sim.library import library
 
 __all__ = ["BACKENDS", "Plant", "SimulationError", "parameter_matrix"]
@@ -70,6 +71,9 @@ class Plant:
     rotor_limits : (low, high) rotor-speed limits (rad/s) for models whose inputs are the rotor
         speeds themselves; models with motors take theirs from the parameters (Omega_min, Omega_max)
         or the duty range [0, 1].
+    failures : when each rotor fails (s; ``inf``: never), (nrotors,) for every vehicle or
+        (n, nrotors) one row per vehicle; None: no failure. From its time on a rotor is stopped
+        (:mod:`derive.sim.events`: its input and states held at 0 by the loops, at every control step).
     backend : ``"c"`` (compiled generated C) or ``"casadi"`` (no compiler needed, slower; warns).
     """
 
@@ -83,6 +87,7 @@ class Plant:
         ground: bool = True,
         wrap: Sequence[str] = ("phi", "theta", "psi"),
         rotor_limits: tuple[float, float] | None = None,
+        failures: Sequence[float] | np.ndarray | None = None,
         backend: str = "c",
     ) -> None:
         if backend not in BACKENDS:
@@ -102,6 +107,8 @@ class Plant:
         self.wind_index = np.array([model.input_index(w) for w in ("wind_X", "wind_Y", "wind_Z")
                                     if w in model.input_names], dtype=int)  # fmt: skip
         self.command_low, self.command_high = self._limits(rotor_limits)
+        #: (n, nrotors) each rotor's failure time (s, inf: never), or None: no rotor fails.
+        self.failures = None if failures is None else failure_times(model, self.params, failures, self.n)
         if backend == "c":
             self._lib = library(model)
         else:

@@ -8,8 +8,10 @@ hold). At each control instant ``t_k``:
    go through the sensors (noise, bias, each sensor's own rate, sample and hold);
 2. the controller reads them, with the states by name, and returns the commands;
 3. the commands are clipped to the plant's limits (rotor-speed saturation, duty cycles in [0, 1]),
-   the wind profile fills the wind inputs at every plant step, and the compiled plant advances to
-   ``t_{k+1}`` in one call, with the ground and the angle wrapping applied after every step.
+   the motors are off past a battery cut-off, a failed rotor's input and states are 0 from its
+   failure time on (:func:`derive.sim.events.apply_failures`), the wind profile fills the wind
+   inputs at every plant step, and the compiled plant advances to ``t_{k+1}`` in one call, with the
+   ground and the angle wrapping applied after every step.
 
 Each vehicle ends alone: at a battery cut-off (the rule of :mod:`derive.sim.flight`, which this
 loop and the C loop share) or when its state stops being finite (its record is not finite from
@@ -26,6 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from derive.model import Model
+from derive.sim.events import apply_failures, rotor_stops
 from derive.sim.flight import PROGRESS_AFTER, check_battery, cutoff_reason, start_flight, start_recording
 from derive.sim.plant import Plant
 from derive.sim.record import Recorder
@@ -85,6 +88,8 @@ def fly(
     stopped = np.zeros(n, dtype=bool)
     below = np.full(n, -1, dtype=np.intc)  # the check since which V_batt < V_cutoff (-1: not below)
     low, high = plant.command_low, plant.command_high
+    failures = plant.failures
+    stops = rotor_stops(model) if failures is not None else ()
     held = np.empty((n, len(commands)))
     advance = plant.bind(x, wind_steps if wind is not None else u, y_true, substeps)
     reason = f"end of the flight at t = {samples / controller.rate:g} s"
@@ -99,6 +104,8 @@ def fly(
         u[:, commands] = held
         if cutoff is not None and stopped.any():  # past its battery's cut-off a vehicle's motors are off
             u[np.ix_(stopped, commands)] = 0.0
+        if failures is not None:  # a failed rotor stops: the fault is between the controller and the plant
+            apply_failures(stops, failures, t, x, u)
         if wind is not None:
             for s in range(substeps):
                 wind_steps[s] = u
