@@ -496,6 +496,7 @@ def test_scenario_reference_has_every_key_the_loader_accepts():
     """Every key of every table the scenario loader accepts, from the declarations it checks keys against."""
     from derive.controllers import gains
     from derive.sim import controller_config, references, sensors, wind
+    from derive.sim.scenario_tables import FAILURE as _FAILURE
     from derive.sim.scenario_tables import LIMITS as _LIMITS
     from derive.sim.scenario_tables import RATES as _RATES
     from derive.sim.scenario_tables import TOP_LEVEL as _TOP_LEVEL
@@ -516,6 +517,7 @@ def test_scenario_reference_has_every_key_the_loader_accepts():
         **{f'[wind] / type = "{kind}"': ("type", *req, *opt) for kind, (_, req, opt) in wind._TYPES.items()},
         "[sensors.<kind>] / kinds": tuple(sensors.KINDS),
         "[sensors.<kind>] / settings": sensors._KEYS,
+        "[[failures]]": _FAILURE,
     }
     tables = _reference_tables()
     missing, unknown = set(expected) - set(tables), set(tables) - set(expected)

@@ -25,7 +25,7 @@ commands = [200, 200, 200, 200]
 def test_every_shipped_scenario_loads():
     expected = {
         "tutorial_roll", "tutorial_pitch", "tutorial_thrust", "tutorial_yaw", "tutorial_closed_loop",
-        "lqr_hover", "gust_rejection", "battery_endurance",
+        "lqr_hover", "gust_rejection", "battery_endurance", "quad_rotor_failure",
     }  # fmt: skip
     assert expected <= set(SCENARIOS)
     for name in SCENARIOS:
@@ -87,24 +87,31 @@ BAD = [
 ]
 
 
+def refusal(folder, text: str, pattern: str) -> str:
+    """What loading ``text``, saved as ``folder/bad.toml``, is refused with: a ScenarioError that starts
+    with the file's path and matches ``pattern``; returned without the path."""
+    path = folder / "bad.toml"
+    folder.mkdir(exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ScenarioError, match=pattern) as info:
+        load_scenario(path)
+    assert str(info.value).startswith(f"{path}: ")
+    return str(info.value).replace(str(path), "")
+
+
+def each_refused_with_its_own_message(folder, cases: list[tuple[str, str]]) -> None:
+    """Every (text, pattern) of ``cases`` refused as :func:`refusal` says, no two messages alike."""
+    messages = {refusal(folder / str(i), text, pattern) for i, (text, pattern) in enumerate(cases)}
+    assert len(messages) == len(cases)
+
+
 @pytest.mark.parametrize("text, message", BAD, ids=[m for _, m in BAD])
 def test_bad_scenarios_are_refused_naming_file_key_and_problem(tmp_path, text, message):
-    path = tmp_path / "bad.toml"
-    path.write_text(text, encoding="utf-8")
-    with pytest.raises(ScenarioError, match=message) as info:
-        load_scenario(path)
-    assert str(info.value).startswith(str(path))
+    refusal(tmp_path, text, message)
 
 
 def test_bad_scenario_messages_are_all_different(tmp_path):
-    messages = set()
-    for i, (text, _) in enumerate(BAD):
-        path = tmp_path / f"bad{i}.toml"
-        path.write_text(text, encoding="utf-8")
-        with pytest.raises(ScenarioError) as info:
-            load_scenario(path)
-        messages.add(str(info.value).replace(str(path), ""))
-    assert len(messages) == len(BAD)
+    each_refused_with_its_own_message(tmp_path, BAD)
 
 
 def test_unknown_scenario_name():

@@ -32,6 +32,10 @@ A scenario names everything a flight needs::
     [wind]                          # derive.sim.wind.from_config (or [[wind]] for several)
     [sensors.gyro]                  # derive.sim.sensors.from_config
 
+    [[failures]]                    # rotor 3 (Omega3) stops from t = 2 s on (derive.sim.events)
+    rotor = 3
+    time = 2.0
+
 The shipped scenarios are package data (``derive/sim/scenarios/*.toml``), loaded by name. Errors
 name the file, the key and the problem (:class:`ScenarioError`).
 """
@@ -110,10 +114,12 @@ class Scenario:
     rotor_limits: tuple[float, float] | None
     seed: int
     tables: Mapping[str, object] = field(default_factory=dict)
+    #: (nrotors,) each rotor's failure time (s, inf: never), or None: no rotor fails.
+    failures: np.ndarray | None = None
 
     def plant(self, backend: str = "c") -> Plant:
         return Plant(self.model, self.params, self.dt, ground=self.ground, wrap=self.wrap,
-                     rotor_limits=self.rotor_limits, backend=backend)  # fmt: skip
+                     rotor_limits=self.rotor_limits, failures=self.failures, backend=backend)  # fmt: skip
 
     def controller(self):
         cfg = dict(self.tables.get("controller", {}))
@@ -230,6 +236,7 @@ def parse_scenario(data: Mapping, origin: str, name: str, folder: Path = Path(".
     scenario = Scenario(
         name, origin, description, model, frame, params, tables.initial(origin, data, model, params), duration,
         1.0 / plant_rate, control_rate, record_rate, ground, wrap, limits, seed, parts,
+        tables.failures(origin, data, model, params),
     )  # fmt: skip
     periods = duration * control_rate
     if periods < 1 - 1e-9 or abs(periods - round(periods)) > 1e-6:

@@ -1,6 +1,7 @@
 """The tables of a scenario file, each checked and turned into what a flight needs: the model, the
-airframe and its overrides, the initial state, the rates and the limits (:mod:`derive.sim.scenario`
-holds the file as a whole). Every problem is a :class:`ScenarioError` naming the file and the key."""
+airframe and its overrides, the initial state, the rates, the limits and the rotor failures
+(:mod:`derive.sim.scenario` holds the file as a whole). Every problem is a :class:`ScenarioError`
+naming the file and the key."""
 
 from __future__ import annotations
 
@@ -16,15 +17,21 @@ from derive.controllers.cascade import command_names, is_throttle
 from derive.model import Model
 from derive.params import OPTION_SECTIONS, PARAMS
 from derive.sim.errors import ScenarioError
+from derive.sim.events import failure_times
 from derive.wording import did_you_mean, shown
 
-__all__ = ["LIMITS", "RATES", "TOP_LEVEL", "airframe", "initial", "limits", "model", "number", "params", "rates"]
+__all__ = [
+    "FAILURE", "LIMITS", "RATES", "TOP_LEVEL", "airframe", "failures", "initial", "limits", "model", "number", "params",
+    "rates",
+]  # fmt: skip
 
 TOP_LEVEL = (
     "description", "model", "options", "airframe", "duration", "seed", "overrides", "rates", "initial",
-    "limits", "controller", "reference", "wind", "sensors",
+    "limits", "controller", "reference", "wind", "sensors", "failures",
 )  # fmt: skip
 RATES = ("plant", "control", "record")
+#: The keys of a rotor failure (``[[failures]]``).
+FAILURE = ("rotor", "time")
 LIMITS = ("ground", "wrap", "rotor_speed")
 _PARAMETERS = {p.name: p for p in PARAMS} | {p.name: p for ps in OPTION_SECTIONS.values() for p in ps}
 
@@ -196,3 +203,49 @@ def limits(origin: str, data: Mapping, model: Model, frame: Airframe) -> tuple[b
             raise ScenarioError(f"{origin}: limits.rotor_speed: need 0 <= low < high (rad/s), got {shown(limits)}")
         limits = (low, high)
     return ground, tuple(wrap), limits
+
+
+def failures(origin: str, data: Mapping, model: Model, params: np.ndarray) -> np.ndarray | None:
+    """``[[failures]]`` (a table, or a list of tables): each rotor's failure time, (nrotors,) in s,
+    ``inf`` for a rotor that does not fail (:mod:`derive.sim.events` states what a failure does); None
+    without the key. Rotor ``i`` is the model's ``Omega<i>``, 1-based; each rotor fails at most once."""
+    if "failures" not in data:
+        return None
+    given = data["failures"]
+    entries = [("failures", given)] if isinstance(given, dict) else None
+    if isinstance(given, list) and given and all(isinstance(e, dict) for e in given):
+        entries = [(f"failures[{k}]", entry) for k, entry in enumerate(given)]
+    if entries is None:
+        raise ScenarioError(
+            f"{origin}: failures must be a table or a list of tables ([[failures]] with rotor and time), "
+            f"got {shown(given)}"
+        )
+    n = model.nrotors
+    times, named = np.full(n, np.inf), {}
+    for key, entry in entries:
+        unknown = sorted(set(entry) - set(FAILURE))
+        if unknown:
+            raise ScenarioError(
+                f"{origin}: {key}.{unknown[0]}: unknown key{did_you_mean(unknown[0], FAILURE)}; "
+                f"a failure takes {', '.join(FAILURE)}"
+            )
+        missing = [k for k in FAILURE if k not in entry]
+        if missing:
+            raise ScenarioError(f"{origin}: {key}: missing key {missing[0]!r} (a failure takes {', '.join(FAILURE)})")
+        rotor = entry["rotor"]
+        if isinstance(rotor, bool) or not isinstance(rotor, int) or not 1 <= rotor <= n:
+            raise ScenarioError(
+                f"{origin}: {key}.rotor: {shown(rotor)} is not a rotor of {model.name} (its rotors are 1 .. {n}, "
+                f"the speeds {', '.join(str(w) for w in model.rotor_speeds)})"
+            )
+        time = number(origin, f"{key}.time", entry["time"], positive=False)
+        if time < 0:
+            raise ScenarioError(f"{origin}: {key}.time must be >= 0 s (from the flight's start), got {shown(time)}")
+        if rotor in named:
+            raise ScenarioError(f"{origin}: {key}.rotor: rotor {rotor} fails twice ({named[rotor]} too); a rotor fails once")
+        named[rotor], times[rotor - 1] = key, time
+    try:
+        failure_times(model, params, times, 1)
+    except ValueError as exc:
+        raise ScenarioError(f"{origin}: {exc.args[0]}") from None
+    return times
