@@ -24,7 +24,7 @@ from test_sim_scenario import each_refused_with_its_own_message, refusal
 
 from derive import casadi_backend, catalog
 from derive.airframes import builtin_airframe
-from derive.sim import library
+from derive.sim import c_loop, library
 from derive.sim.engines import simulate
 from derive.sim.events import rotor_stops
 from derive.sim.lqr import LQR
@@ -296,6 +296,20 @@ def test_a_batch_flies_each_vehicle_its_own_failures(name):
         alone = _fly(sc, None, 1, "c")
         for field in ("x", "u", "y"):
             np.testing.assert_array_equal(getattr(ours, field)[:, :1], getattr(alone, field), err_msg=field)
+
+
+def test_threads_and_blocks_fly_the_failures_alike(monkeypatch):
+    """The C loop's batch in threads (each on its own range of vehicles, every one with its own
+    failures) and in short blocks (failures inside a block and across its edges): the single call's
+    flight, bit for bit."""
+    name = "quad_rotor_failure"
+    monkeypatch.setattr(c_loop, "_workers", lambda n: 1)
+    single = _batch(name, "c")[1]
+    monkeypatch.setattr(c_loop, "_workers", lambda n: 3)  # one vehicle per thread
+    assert_same(_batch(name, "c")[1], single, exact=True)
+    monkeypatch.setattr(c_loop, "_workers", lambda n: 1)
+    monkeypatch.setattr(c_loop, "BLOCK_STEPS", 7)
+    assert_same(_batch(name, "c")[1], single, exact=True)
 
 
 def test_the_c_loop_flies_failures_as_the_python_loop():
