@@ -62,6 +62,39 @@ def test_gust_is_continuous():
     assert max(abs(v) for v in values) < 3.0 * (2 * math.pi * eps / 0.5) ** 2
 
 
+def test_a_gust_per_vehicle_is_each_vehicles_own_gust():
+    """Gust(start (n,), duration (n,), amplitude (n, 3)) gives vehicle j, bit for bit, the wind of
+    Gust(start[j], duration[j], amplitude[j]) alone, one call or many; at start + duration / 2 each
+    vehicle's wind is its amplitude exactly ((1 - cos pi) / 2 = 1)."""
+    starts, durations = [1.0, 0.25, 2.0], [0.5, 1.5, 0.75]
+    amplitudes = [[0.0, 8.0, 0.0], [1.5, -2.0, 0.25], [0.0, 8.0, 0.0]]
+    times = np.linspace(0.0, 3.0, 3001)
+    together = Gust(starts, durations, amplitudes)
+    together.reset(3, 0)
+    many = together.update_many(times, np.zeros((3, 3)))
+    for j in range(3):
+        alone = Gust(starts[j], durations[j], amplitudes[j])
+        alone.reset(1, 0)
+        assert np.array_equal(many[:, j], alone.update_many(times, np.zeros((1, 3)))[:, 0]), j
+    again = Gust(starts, durations, amplitudes)
+    again.reset(3, 0)
+    assert np.array_equal(np.stack([again.update(t, np.zeros((3, 3))) for t in times]), many)
+    peaks = [Gust(starts, durations, amplitudes).update(s + d / 2, np.zeros((3, 3)))[j]
+             for j, (s, d) in enumerate(zip(starts, durations))]  # fmt: skip
+    assert np.array_equal(np.array(peaks), np.array(amplitudes))
+    mixed = Gust([1.0, 2.0], 0.5, [0.0, 1.0, 0.0])  # one value for all beside one per vehicle
+    assert mixed.update(2.25, np.zeros((2, 3))).tolist() == [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+
+
+def test_a_gust_per_vehicle_is_checked():
+    with pytest.raises(ValueError, match=r"Gust: start, duration and amplitude are for different numbers of vehicles: \[2, 3\]"):
+        Gust([1.0, 2.0], [1.0, 1.0, 1.0], [0.0, 1.0, 0.0])
+    with pytest.raises(ValueError, match=r"duration\[1\] must be > 0, got -1"):
+        Gust([1.0, 2.0], [1.0, -1.0], [0.0, 1.0, 0.0])
+    with pytest.raises(ValueError, match=r"Gust: values for 2 vehicles, reset for 3"):
+        Gust([1.0, 2.0], 1.0, [0.0, 1.0, 0.0]).reset(3, 0)
+
+
 # -- MIL-F-8785C low altitude ---------------------------------------------------------------------------
 
 

@@ -349,6 +349,85 @@ def test_a_chunk_of_a_noisy_scenario_flies_its_runs_own_noise():
     assert not np.array_equal(first.y[:, 0], chunk.y[:, 0])
 
 
+GUSTY_SCENARIO = """model = "rigid_x_real"
+airframe = "os4"
+duration = 1.5
+[rates]
+plant = 1000
+control = 500
+record = 100
+[initial]
+Z = -5.0
+rotors = "hover"
+[controller]
+type = "pid"
+[reference]
+X = 0.0
+Y = 0.0
+Z = -5.0
+psi = 0.0
+[[wind]]
+type = "gust"
+start = {start!r}
+duration = {duration!r}
+amplitude = {amplitude!r}
+[[wind]]
+type = "constant"
+velocity = [0.5, 0.0, 0.0]
+"""
+GUSTY_SWEEP = """scenario = "gusty.toml"
+runs = 3
+seed = 4
+[vary."wind.0.start"]
+distribution = "uniform"
+low = 0.1
+high = 0.6
+[vary."wind.0.duration"]
+distribution = "uniform"
+relative = 0.3
+[vary."wind.0.amplitude.east"]
+distribution = "normal"
+relative = 0.25
+"""
+
+
+def test_each_run_flies_the_gust_of_its_own_numbers(tmp_path):
+    """A sweep varying a gust's start, duration and east amplitude: vehicle j of the batch flies, bit
+    for bit, the scenario whose [[wind]] gust has run j's numbers written in (loaded and flown alone:
+    the scalar gust of the scenario loader, the other profile of the list as it was)."""
+    (tmp_path / "gusty.toml").write_text(GUSTY_SCENARIO.format(start=0.2, duration=0.5, amplitude=[0.0, 4.0, 0.0]))
+    s = sweep(GUSTY_SWEEP, tmp_path, base="")
+    assert [(v.name, v.base) for v in s.varied] == [("0.start", 0.2), ("0.duration", 0.5), ("0.amplitude.east", 4.0)]
+    rows = s.samples()
+    batch = s.scenario_for(rows)
+    together = batch.fly()
+    for j in range(3):
+        text = GUSTY_SCENARIO.format(start=float(rows["wind.0.start"][j]), duration=float(rows["wind.0.duration"][j]),
+                                     amplitude=[0.0, float(rows["wind.0.amplitude.east"][j]), 0.0])  # fmt: skip
+        (tmp_path / f"alone{j}.toml").write_text(text)
+        alone = load_scenario(tmp_path / f"alone{j}.toml").run(progress=False)
+        assert np.array_equal(together.x[:, j], alone.x[:, 0]), j
+    assert len({together.x[-1, j, 1] for j in range(3)}) == 3  # the gusts pushed each its own way
+    bad = GUSTY_SWEEP.replace('relative = 0.3', 'low = -1.0\nhigh = -0.5')
+    with pytest.raises(SweepError, match=r"run 0: wind.0.duration = -0.\d+: a gust's duration must be > 0 s"):
+        sweep(bad, tmp_path, base="")
+
+
+@pytest.mark.parametrize("key, message", [
+    ("wind.start", ("the base scenario's wind is a list of 2 profiles ([[wind]]): name one by its place, wind.<i>.<field> "
+                   "with i from 0 to 1 (e.g. wind.0.start)")),
+    ("wind.1.start", 'wind[1] is of type "constant"; only a gust\'s numbers vary (type = "gust")'),
+    ("wind.0.amplitude", ('a gust has no number amplitude (did you mean "amplitude.east"?); its numbers are start, '
+                         "duration, amplitude.north, amplitude.east, amplitude.down")),
+])  # fmt: skip
+def test_a_bad_gust_key_says_what_is_wrong(tmp_path, key, message):
+    (tmp_path / "gusty.toml").write_text(GUSTY_SCENARIO.format(start=0.2, duration=0.5, amplitude=[0.0, 4.0, 0.0]))
+    text = f'scenario = "gusty.toml"\nruns = 2\n[vary."{key}"]\ndistribution = "uniform"\nlow = 1.0\nhigh = 2.0\n'
+    with pytest.raises(SweepError) as info:
+        sweep(text, tmp_path, base="")
+    assert str(info.value) == f'sweep.toml: vary."{key}": {message}'
+
+
 def test_euler_angles_vary_the_attitude_of_a_quaternion_model():
     s = sweep('runs = 3\n[vary."initial.phi"]\ndistribution = "uniform"\nlow = 0.1\nhigh = 0.2\n',
               base='scenario = "lqr_hover"\n')  # fmt: skip
@@ -397,8 +476,11 @@ BAD = [
     ("rotors", 'runs = 2\n[vary."initial.rotors"]\n' + UNIFORM,
      'sweep.toml: vary."initial.rotors": rotors is "hover" or not, not a number; vary the rotor states (the model has none)'),
     ("a table a batch cannot vary", 'runs = 2\n[vary."reference.Z.value"]\n' + UNIFORM,
-     ('sweep.toml: vary."reference.Z.value": only overrides.<parameter>, initial.<state> and controller.gains.<loop>.<key> '
-      "vary per run (a batch flies one reference, wind and set of sensors, at one rate and duration)")),
+     ('sweep.toml: vary."reference.Z.value": only overrides.<parameter>, initial.<state>, controller.gains.<loop>.<key> '
+      "and a gust's wind.<i>.<field> vary per run (a batch flies one reference and set of sensors, at one rate and "
+      "duration)")),
+    ("a wind the base has not", 'runs = 2\n[vary."wind.0.start"]\n' + UNIFORM,
+     'sweep.toml: vary."wind.0.start": the base scenario has no [wind]; only a gust of its own wind varies'),
     ("misspelt loop", 'runs = 2\n[vary."controller.gains.altitud.kp"]\n' + UNIFORM,
      ('sweep.toml: vary."controller.gains.altitud.kp": no loop altitud (did you mean "altitude"?); the loops are '
       "altitude, roll, pitch, roll_rate, pitch_rate, yaw, yaw_rate, position")),

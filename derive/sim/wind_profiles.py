@@ -165,32 +165,79 @@ class Gust(WindProfile):
     x = V (t - start)) followed by its mirror image, the full-bump form of 14 CFR 25.341(a)(2),
     U = (U_ds / 2)(1 - cos(pi s / H)) for 0 <= s <= 2H, written in time (2H = V duration).
 
+    One gust per vehicle: ``start`` and ``duration`` may be ``n`` numbers and ``amplitude`` ``n``
+    vectors (a sweep's runs, :mod:`derive.sweep.spec`), any of them one value for all; vehicle ``j``
+    then flies the gust of its own values, bit for bit the gust of those values flown alone (the
+    same arithmetic, ``math.cos`` included), whatever the batch.
+
     Parameters
     ----------
-    start : time the gust begins (s).
-    duration : time it lasts (s), > 0.
-    amplitude : peak wind velocity (m/s), NED components.
+    start : time the gust begins (s): a number, or one per vehicle.
+    duration : time it lasts (s), > 0: a number, or one per vehicle.
+    amplitude : peak wind velocity (m/s), NED components: 3 numbers, or 3 per vehicle (``(n, 3)``).
     """
 
-    def __init__(self, start: float, duration: float, amplitude: Sequence[float]) -> None:
+    def __init__(self, start: float | Sequence[float], duration: float | Sequence[float],
+                 amplitude: Sequence[float] | Sequence[Sequence[float]]) -> None:  # fmt: skip
         super().__init__()
-        self.start = _number(start, "start")
-        self.duration = _number(duration, "duration", positive=True)
-        self.amplitude = _vector3(amplitude, "amplitude")
+        self.start = _per_vehicle(start, "start", _number)
+        self.duration = _per_vehicle(duration, "duration", lambda v, name: _number(v, name, positive=True))
+        self.amplitude = _per_vehicle(amplitude, "amplitude", _vector3, depth=2)
+        self.vehicles = _vehicles(self.start, self.duration, self.amplitude)
 
     def __repr__(self) -> str:
-        return f"Gust(start={self.start}, duration={self.duration}, amplitude={self.amplitude.tolist()})"
+        shown_ = [v.tolist() if isinstance(v, np.ndarray) else v for v in (self.start, self.duration, self.amplitude)]
+        return f"Gust(start={shown_[0]}, duration={shown_[1]}, amplitude={shown_[2]})"
+
+    def _restart(self, n: int, seed: np.random.SeedSequence) -> None:
+        if self.vehicles is not None and self.vehicles != n:
+            raise ValueError(f"Gust: values for {self.vehicles} vehicles, reset for {n}")
 
     def _shape(self, t: float) -> float:
         phase = (t - self.start) / self.duration
         return 0.5 * (1.0 - math.cos(2.0 * math.pi * phase)) if 0.0 <= phase <= 1.0 else 0.0
 
+    def _shapes(self, times: np.ndarray) -> np.ndarray:
+        """(K, n) the shape of every vehicle's gust at each of ``times``: :meth:`_shape`'s arithmetic
+        element by element (``math.cos`` where the gust blows, so no number depends on the array)."""
+        phase = (times[:, None] - self.start) / self.duration
+        active = (phase >= 0.0) & (phase <= 1.0)
+        shapes = np.zeros(phase.shape)
+        shapes[active] = [0.5 * (1.0 - math.cos(2.0 * math.pi * p)) for p in phase[active].tolist()]
+        return shapes
+
     def _wind(self, t: float, position: np.ndarray) -> np.ndarray:
+        if self.vehicles is not None:
+            return self._wind_many(np.array([t]), position)[0]
         return np.tile(self._shape(t) * self.amplitude, (position.shape[0], 1))
 
     def _wind_many(self, times: np.ndarray, position: np.ndarray) -> np.ndarray:
+        if self.vehicles is not None:
+            n = position.shape[0]
+            return self._shapes(times)[:, :, None] * np.broadcast_to(self.amplitude, (n, 3))
         shapes = np.array([self._shape(t) for t in times.tolist()])  # math.cos, as _wind
         return np.repeat((shapes[:, None] * self.amplitude)[:, None, :], position.shape[0], axis=1)
+
+
+def _per_vehicle(value: object, name: str, one, depth: int = 1):
+    """``one(value, name)`` for one value for all vehicles, else an array of ``one`` per vehicle
+    (``depth``: how deeply one value nests, 1 for a number, 2 for a vector)."""
+    nested = np.ndim(value) if not isinstance(value, str) else 0
+    if nested < depth:
+        return one(value, name)
+    if nested > depth or not len(value):
+        raise ValueError(f"{name}: one value, or one per vehicle; got shape {np.shape(value)}")
+    return np.array([one(v, f"{name}[{j}]") for j, v in enumerate(value)])
+
+
+def _vehicles(*values) -> int | None:
+    """The number of vehicles the per-vehicle values are for (None: all are one value for all)."""
+    sizes = {len(v) for v in values[:2] if isinstance(v, np.ndarray)}
+    if isinstance(values[2], np.ndarray) and values[2].ndim == 2:
+        sizes.add(len(values[2]))
+    if len(sizes) > 1:
+        raise ValueError(f"Gust: start, duration and amplitude are for different numbers of vehicles: {sorted(sizes)}")
+    return sizes.pop() if sizes else None
 
 
 class Sum(WindProfile):

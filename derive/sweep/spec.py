@@ -24,12 +24,17 @@ A sweep names a base scenario and what varies from run to run::
 
 What varies is what one batch of vehicles can fly with a value per vehicle (:func:`derive.sim.engines.simulate`
 flies ``n`` vehicles at once): the plant's parameters (``Plant(model, params (n, npar), dt)``), the
-initial state, and the cascaded PID's gains (:class:`~derive.sim.cascaded_pid.CascadedPID` with
-per-vehicle ``overrides``). A batch flies one reference, one wind and one set of sensors, so those,
-the rates and the duration are the base scenario's for every run. The keys are checked against what
-the base scenario accepts, from the declarations its loader checks with: its model's parameter and
-state names, :class:`~derive.controllers.gains.PIDGains`' loops and :class:`~derive.controllers.gains.Loop`'s
-keys (:func:`derive.controllers.gains.numeric_parameters`).
+initial state, the cascaded PID's gains (:class:`~derive.sim.cascaded_pid.CascadedPID` with
+per-vehicle ``overrides``), and the numbers of a gust of the base scenario's wind
+(``wind.<i>.start``, ``wind.<i>.duration``, ``wind.<i>.amplitude.north|east|down``, ``i`` the gust's
+place in the ``[[wind]]`` list; ``wind.start`` when ``[wind]`` is one table: one
+:class:`~derive.sim.wind_profiles.Gust` per vehicle). A batch flies one reference and one set of
+sensors, so those, the rest of the wind, the rates and the duration are the base scenario's for every
+run; each run's sensor noise and Dryden turbulence are its own all the same, their streams keyed by
+the run's index (:meth:`Batch.fly`). The keys are checked against what the base scenario accepts,
+from the declarations its loader checks with: its model's parameter and state names,
+:class:`~derive.controllers.gains.PIDGains`' loops and :class:`~derive.controllers.gains.Loop`'s keys
+(:func:`derive.controllers.gains.numeric_parameters`), its wind tables.
 
 A distribution takes its own keys (normal: ``mean``, default the base value, and ``sigma``; uniform:
 ``low`` and ``high``; lognormal: ``median``, default the base value, and ``sigma_log``, the standard
@@ -87,6 +92,7 @@ from derive.controllers.gains import (
 )
 from derive.sim import dryden, wind_profiles
 from derive.sim import scenario_tables as tables
+from derive.sim import wind as wind_config
 from derive.sim.cascaded_pid import CascadedPID
 from derive.sim.engines import simulate
 from derive.sim.errors import ScenarioError
@@ -99,7 +105,7 @@ from derive.sweep import metrics
 from derive.wording import did_you_mean, shown
 
 __all__ = [
-    "DISTRIBUTIONS", "RELATIVE", "SAMPLINGS", "SWEEPS", "TOP_LEVEL", "VARIED_TABLES", "Batch", "Sweep", "SweepError",
+    "DISTRIBUTIONS", "GUST_FIELDS", "RELATIVE", "SAMPLINGS", "SWEEPS", "TOP_LEVEL", "VARIED_TABLES", "Batch", "Sweep", "SweepError",
     "Varied", "key_id", "load_sweep", "parse_sweep", "sweep_path",
 ]  # fmt: skip
 
@@ -112,7 +118,11 @@ DISTRIBUTIONS = {"normal": ("mean", "sigma"), "uniform": ("low", "high"), "logno
 #: The spread in proportion to the base value, instead of a distribution's own keys.
 RELATIVE = ("relative", "shift")
 #: What a varied key may start with: the scenario tables whose numbers a batch takes per vehicle.
-VARIED_TABLES = ("overrides", "initial", "controller.gains")
+VARIED_TABLES = ("overrides", "initial", "controller.gains", "wind")
+#: What of a gust varies per run (``wind.<i>.<field>``, ``i`` its place in the ``[[wind]]`` list), and
+#: the amplitude's components by name (NED).
+GUST_FIELDS = ("start", "duration", "amplitude.north", "amplitude.east", "amplitude.down")
+_COMPONENTS = ("north", "east", "down")
 _EULER = ("phi", "theta", "psi")
 #: The coordinates ``u`` stay this far inside (0, 1), so that no quantile is infinite.
 _TINY = 2.0**-53
@@ -189,6 +199,9 @@ class Batch:
     x0 : (n, nx) each run's initial state.
     gains : each varied number of the PID's gains by its parameter name (``kp_altitude``): (n,) values,
         the ``overrides`` of :class:`~derive.sim.cascaded_pid.CascadedPID`; empty when none varies.
+    winds : each varied number of a gust by its name (``0.start``, ``0.amplitude.east``; ``start``
+        when ``[wind]`` is one table): (n,) values, flown as one gust per vehicle
+        (:class:`~derive.sim.wind_profiles.Gust`); empty when none varies.
     """
 
     scenario: Scenario
@@ -196,6 +209,7 @@ class Batch:
     params: np.ndarray
     x0: np.ndarray
     gains: Mapping[str, np.ndarray] = field(default_factory=dict)
+    winds: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -221,7 +235,7 @@ class Batch:
         are keyed by each run's global index (:class:`derive.sim.noise.GaussianStreams`), so a run
         flies the same noise in whichever chunk it is flown."""
         s = self.scenario
-        wind = s.wind()
+        wind = s.wind() if not self.winds else wind_config.from_config(self.wind_tables())
         for profile in _dryden_profiles(wind):
             profile.runs = tuple(int(r) for r in self.runs)
         return simulate(
@@ -229,6 +243,21 @@ class Batch:
             sensors=s.sensors(self.n, runs=self.runs), record_rate=s.record_rate, progress=progress, label=s.name,
             seed=s.seed, engine=engine, recorder=recorder,
         )  # fmt: skip
+
+    def wind_tables(self) -> dict | list[dict]:
+        """The base scenario's ``wind`` table(s) with each varied gust number as the runs' (n,) values."""
+        cfg = self.scenario.tables["wind"]
+        tables = [dict(t) for t in cfg] if isinstance(cfg, list) else [dict(cfg)]
+        for name, values in self.winds.items():
+            index, key, component = _gust_field(name)
+            table = tables[index or 0]
+            if component is None:
+                table[key] = values
+            else:
+                amplitude = np.array(np.broadcast_to(np.asarray(table[key], dtype=float), (self.n, 3)))
+                amplitude[:, component] = values
+                table[key] = amplitude
+        return tables if isinstance(cfg, list) else tables[0]
 
     def metrics(self, result: Result, **options) -> dict[str, np.ndarray]:
         """:func:`derive.sweep.metrics.evaluate` of the batch's flight, against the scenario's duration
@@ -359,7 +388,15 @@ class Sweep:
                     except ValueError as exc:
                         raise SweepError(f"{self.origin}: run {run}: {v.key} = {value:g}: {exc}") from None
                 gains[v.name] = np.array(rows[v.key], dtype=float)
-        return Batch(s, runs, params, x0, gains)
+        winds = {}
+        for v in self.varied:
+            if v.table == "wind":
+                values = np.array(rows[v.key], dtype=float)
+                if v.name.endswith("duration") and np.any(values <= 0):
+                    run = int(runs[np.argmax(values <= 0)])
+                    raise SweepError(f"{self.origin}: run {run}: {v.key} = {values.min():g}: a gust's duration must be > 0 s")
+                winds[v.name] = values
+        return Batch(s, runs, params, x0, gains, winds)
 
 
 # -- the file -------------------------------------------------------------------------------------------
@@ -442,10 +479,49 @@ def _target(where: str, key: str, scenario: Scenario, initial: Mapping) -> tuple
         else:
             name = rest
         return table, name, parameters(controller.gains)[name]
+    if table == "wind":
+        return table, *_wind_target(where, rest, scenario)
     raise SweepError(
-        f"{where}: only overrides.<parameter>, initial.<state> and controller.gains.<loop>.<key> vary per "
-        "run (a batch flies one reference, wind and set of sensors, at one rate and duration)"
+        f"{where}: only overrides.<parameter>, initial.<state>, controller.gains.<loop>.<key> and a gust's "
+        "wind.<i>.<field> vary per run (a batch flies one reference and set of sensors, at one rate and duration)"
     )
+
+
+def _gust_field(name: str) -> tuple[int | None, str, int | None]:
+    """(place in the [[wind]] list or None for one [wind] table, the Gust argument, the amplitude's
+    component or None) of a varied gust number's name (``0.amplitude.east``: ``(0, "amplitude", 1)``)."""
+    head, _, rest = name.partition(".")
+    index, field_ = (int(head), rest) if head.isdigit() else (None, name)
+    key, _, component = field_.partition(".")
+    return index, key, _COMPONENTS.index(component) if component else None
+
+
+def _wind_target(where: str, rest: str, scenario: Scenario) -> tuple[str, float]:
+    """(name, base value) of a varied gust number ``wind.[<i>.]<field>``, checked against the base
+    scenario's ``wind`` table or list of tables."""
+    cfg = scenario.tables.get("wind")
+    if cfg is None:
+        raise SweepError(f"{where}: the base scenario has no [wind]; only a gust of its own wind varies")
+    head, _, field_ = rest.partition(".")
+    if isinstance(cfg, list):
+        if not head.isdigit() or int(head) >= len(cfg):
+            raise SweepError(
+                f"{where}: the base scenario's wind is a list of {len(cfg)} profiles ([[wind]]): name one by its "
+                f"place, wind.<i>.<field> with i from 0 to {len(cfg) - 1} (e.g. wind.0.start)"
+            )
+        index, table = int(head), cfg[int(head)]
+        label = f"wind[{index}]"
+    else:
+        index, table, field_, label = None, cfg, rest, "wind"
+    if table.get("type") != "gust":
+        raise SweepError(f"{where}: {label} is of type {shown(table.get('type'))}; only a gust's numbers vary (type = \"gust\")")
+    if field_ not in GUST_FIELDS:
+        raise SweepError(
+            f"{where}: a gust has no number {field_}{did_you_mean(field_, GUST_FIELDS)}; its numbers are {', '.join(GUST_FIELDS)}"
+        )
+    key, _, component = field_.partition(".")
+    base = table[key] if not component else table[key][_COMPONENTS.index(component)]
+    return (field_ if index is None else f"{index}.{field_}"), float(base)
 
 
 def _varied(origin: str, key: str, entry: object, scenario: Scenario, initial: Mapping, sampling: str) -> Varied:
