@@ -425,6 +425,20 @@ def test_diverging_state_ends_both_the_same_way(monkeypatch):
     np.testing.assert_array_equal(results[0].x[:, [0, 2]], alone.x)
 
 
+def test_the_threads_of_a_flight_can_be_capped(monkeypatch):
+    """QUADCOPTER_SIM_THREADS caps the threads a block is flown in (a sweep's Dask workers fly in one
+    thread each); unset, one per usable core; a value that is not a count is refused by name."""
+    cores = len(os.sched_getaffinity(0))
+    many = 64 * (cores + 1)
+    monkeypatch.delenv(c_loop.THREADS_VARIABLE, raising=False)
+    assert c_loop._workers(many) == cores
+    monkeypatch.setenv(c_loop.THREADS_VARIABLE, "1")
+    assert c_loop._workers(many) == 1
+    monkeypatch.setenv(c_loop.THREADS_VARIABLE, "0")
+    with pytest.raises(ValueError, match=r"QUADCOPTER_SIM_THREADS='0': give a whole number of threads >= 1"):
+        c_loop._workers(many)
+
+
 def test_threads_do_not_change_the_flight(monkeypatch):
     """A block flown in threads, each on its own range of vehicles, is the single call's, bit for bit:
     with noisy sensors, wind and a vehicle that diverges (ranges fly the whole block); and when every

@@ -72,6 +72,7 @@ __all__ = [
     "MIN_VEHICLES_PER_THREAD",
     "REFERENCE_AXES",
     "STATUS",
+    "THREADS_VARIABLE",
     "fly",
     "unsupported",
 ]
@@ -82,6 +83,8 @@ BLOCK_STEPS = 1000
 BLOCK_NUMBERS = 2**21
 #: The fewest vehicles per thread of a block (a smaller batch flies in one call).
 MIN_VEHICLES_PER_THREAD = 64
+#: The environment variable that caps the threads of one flight (unset: one per usable core).
+THREADS_VARIABLE = "QUADCOPTER_SIM_THREADS"
 
 _CTYPES = {"int": ctypes.c_int, "unsigned": ctypes.c_uint, "double": ctypes.c_double}
 
@@ -202,9 +205,15 @@ def _reference_block(
 
 
 def _workers(n: int) -> int:
-    """Threads a block of ``n`` vehicles is flown in: one per core this process may use, each with at
-    least :data:`MIN_VEHICLES_PER_THREAD` vehicles (fewer are not worth a thread's start)."""
+    """Threads a block of ``n`` vehicles is flown in: one per core this process may use (at most
+    :data:`THREADS_VARIABLE` when it is set: a sweep's Dask workers, one per core, fly in one thread
+    each), each with at least :data:`MIN_VEHICLES_PER_THREAD` vehicles (fewer are not worth a thread's start)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    limit = os.environ.get(THREADS_VARIABLE, "").strip()
+    if limit:
+        if not limit.isdigit() or int(limit) < 1:
+            raise ValueError(f"{THREADS_VARIABLE}={limit!r}: give a whole number of threads >= 1")
+        cores = min(cores, int(limit))
     return max(1, min(cores, n // MIN_VEHICLES_PER_THREAD))
 
 
