@@ -1,4 +1,5 @@
-"""The command line, ``quadcopter-derive`` (or ``python -m derive``): generate, check, linearize, compare.
+"""The command line, ``quadcopter-derive`` (or ``python -m derive``): generate, check, linearize, compare,
+simulate, sweep, fmu, identify.
 
 This module parses and validates the arguments, calls :mod:`derive.manifest`, :mod:`derive.render` and
 :mod:`derive.analysis`, and formats their results as text. Every bad input ends with ``error: ...`` on
@@ -108,6 +109,20 @@ _speed = _checked(
     lambda v: v >= 0,
     "must be >= 0: it is the ground speed; to fly the other way add 180 to --heading-deg",
 )
+
+
+def _count(text: str) -> int:
+    """A positive whole number (``--runs``, ``--workers``, ``--chunk``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a positive whole number")
+    return value
+
+
+_count.__name__ = "positive whole number"
 
 
 def reduce_heading_deg(heading_deg: float) -> float:
@@ -346,6 +361,40 @@ def _simulate(args: argparse.Namespace) -> int:
         kept = "the CSV holds the flight up to there" if not args.no_csv else "no CSV was asked for"
         print(f"error: the flight diverged ({result.reason}); {kept}", file=sys.stderr)
         return 3
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    """Fly a sweep on Dask into DIR/<sweep>/ (resuming its parts), then write its figures and summary."""
+    from derive.sweep import report, runner, store  # dask, pandas, pyarrow: only for this command
+    from derive.sweep.spec import SweepError
+
+    out = _flight_folder(args.out)
+    if args.scheduler is not None and not re.fullmatch(r"[a-z]+://\S+:\d+", args.scheduler):
+        raise UsageError(f"--scheduler {args.scheduler}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
+    if args.scheduler is not None and args.workers is not None:
+        raise UsageError("--workers sets the size of the LocalCluster; a running cluster (--scheduler) has its own")
+    try:
+        source = runner.sweep_source(args.sweep, args.runs)
+        folder = out / source.name
+        table = runner.run_sweep(args.sweep, out, workers=args.workers, chunk=args.chunk, scheduler=args.scheduler,
+                                 runs=args.runs, progress=sys.stderr.isatty())  # fmt: skip
+    except (SweepError, store.SweepFolderError) as exc:
+        raise UsageError(str(exc)) from None
+    except (TimeoutError, OSError) as exc:
+        if args.scheduler is None:
+            raise
+        raise UsageError(f"--scheduler {args.scheduler}: no Dask scheduler answered ({exc})") from None
+    except KeyboardInterrupt:
+        done = len(store.parts(folder)) if folder.is_dir() else 0
+        print(f"interrupted: {done} part(s) in {folder}; the same command resumes from them", file=sys.stderr)
+        return 130
+    written = [] if args.no_figures else report.report(folder, table)
+    manifest = json.loads((folder / store.MANIFEST).read_text(encoding="utf-8"))
+    print(report.summary(table, manifest), end="")
+    print(f"{len(store.parts(folder))} part(s) in {folder}")
+    for path in written:
+        print(f"  {path}")
     return 0
 
 
@@ -647,7 +696,7 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
         description="Derive quadcopter plant models and write their C and Python; trim, linearize and compare them.",
     )
     sub = top.add_subparsers(
-        dest="command", required=True, metavar="{generate,check,linearize,compare,simulate,fmu,identify}"
+        dest="command", required=True, metavar="{generate,check,linearize,compare,simulate,sweep,fmu,identify}"
     )
     gen = sub.add_parser(
         "generate", help="derive the models and write the C, the Python and docs/equations.md",
@@ -700,6 +749,7 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
     sim.add_argument("--backend", choices=("c", "casadi"), default="c",
                      help="c: the compiled generated C (default); casadi: no compiler needed, slower")  # fmt: skip
     sim.set_defaults(func=_simulate)
+    _sweep_parser(sub)
     fmu = sub.add_parser(
         "fmu", help="export models as FMI 2.0 FMUs (Model Exchange and Co-Simulation)",
         description="Build DIR/<model>.fmu from the generated C of each model: modelDescription.xml, "
@@ -717,6 +767,27 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
     fmu.set_defaults(func=_fmu)
     _identify_parser(sub)
     return top
+
+
+def _sweep_parser(sub: argparse._SubParsersAction) -> None:
+    swp = sub.add_parser(
+        "sweep", help="fly a Monte-Carlo sweep (shipped name or TOML file) on Dask; write its table and figures",
+        description="Fly every run of SWEEP in chunks as Dask tasks (a LocalCluster of one process per core, or a "
+        "running cluster with --scheduler); write DIR/<sweep>/part-<first>-<last>.parquet per chunk, its "
+        "manifest.json, the figures and summary.txt. The same sweep again resumes; another refuses the folder.",
+    )  # fmt: skip
+    swp.add_argument("sweep", metavar="SWEEP", help="a shipped sweep's name or a sweep TOML file")
+    swp.add_argument("--out", default="build/sweeps", metavar="DIR", help="output folder (default: build/sweeps)")
+    swp.add_argument("--runs", type=_count, default=None, metavar="N",
+                     help="the number of runs instead of the file's (another sample set, another folder hash)")  # fmt: skip
+    swp.add_argument("--workers", type=_count, default=None, metavar="N",
+                     help="worker processes of the LocalCluster (default: one per core)")  # fmt: skip
+    swp.add_argument("--chunk", type=_count, default=None, metavar="N",
+                     help="runs per task (default: 100, fewer when that leaves a worker idle)")  # fmt: skip
+    swp.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="the address of a running Dask scheduler, instead of a LocalCluster")  # fmt: skip
+    swp.add_argument("--no-figures", action="store_true", help="write only the parts and the manifest")
+    swp.set_defaults(func=_sweep)
 
 
 def _identify_parser(sub: argparse._SubParsersAction) -> None:

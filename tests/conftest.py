@@ -56,8 +56,8 @@ _LIBRARY_USERS = ("test_codegen_c.py", "test_cross_implementations.py", "test_ev
 #: (MISRA, EVA, QEMU firmware, FMPy, MicroPython, the installed wheel) and the builds of every model's C
 #: in other configurations (sanitizers, clang, the size configuration, Cortex-M4F) and of the custom
 #: all-aero-options model, the DC-motor model's cross-implementation cases (its reference takes the
-#: longest to build; every other model's run), and the full derivation; files and node ids by prefix. ``make test`` (CI)
-#: runs everything.
+#: longest to build; every other model's run), the full derivation, and the sweeps flown on Dask
+#: clusters; files and node ids by prefix. ``make test`` (CI) runs everything.
 SLOW = (
     "test_misra.py", "test_eva.py", "test_firmware.py", "test_fmu.py", "test_wheel.py", "test_consumers.py",
     "test_codegen_sanitize.py", "test_codegen_python.py::test_micropython",
@@ -67,6 +67,9 @@ SLOW = (
     "test_generation.py::test_every_output_starts", "test_aero.py::test_generated_c_of_the_aero_options",
     "test_cross_implementations.py::test_every_implementation_matches_the_reference[quat_x_dc-",
     "test_cross_implementations.py::test_generated_c_equals_casadi_directly[quat_x_dc]",
+    # the sweeps on Dask clusters (a LocalCluster, and dask scheduler / dask worker processes): seconds each
+    "test_sweep_runner.py::test_the_table_is_the_same", "test_sweep_runner.py::test_an_interrupted_sweep",
+    "test_sweep_runner.py::test_a_worker_killed", "test_sweep_runner.py::test_a_cluster_of_dask",
 )  # fmt: skip
 
 

@@ -223,3 +223,23 @@ def test_the_declared_metrics_are_the_ones_returned():
     names = metric_names(Setpoints({"Z": Step(1, -2, initial=-1), "psi_rate": 0.5}))
     assert names[: len(metrics.FLIGHT_METRICS)] == [m.name for m in metrics.FLIGHT_METRICS]
     assert names[len(metrics.FLIGHT_METRICS) :] == [f"Z.{m.name}" for m in metrics.STEP_METRICS]  # psi_rate: none
+
+
+# -- downsampled trajectories ----------------------------------------------------------------------
+
+
+def test_a_downsampled_trajectory_is_the_last_record_at_or_before_each_time():
+    """Records every 0.03 s over 1.2 s, Z = -t; 5 points at 0, 0.3, 0.6, 0.9, 1.2 s hold the records at
+    0, 0.3, 0.6, 0.9, 1.2 s (on the grid), and at 0.25 s steps the ones at 0, 0.24, 0.48, 0.75, 0.99;
+    a vehicle that ended at 0.5 s has NaN after its last record read; only referenced axes are kept."""
+    t = np.arange(41) * 0.03
+    z = np.column_stack([-t, -2 * t])
+    ended = np.array([t[-1], 0.5])
+    result = crafted(t, hovering(t, 2, Z=z), ended=ended)
+    paths = metrics.trajectories(result, 1.2, {"Z": -1.0}, points=5)
+    assert list(paths) == ["Z"] and paths["Z"].dtype == np.float32 and paths["Z"].shape == (2, 5)
+    assert paths["Z"][0].tolist() == pytest.approx([0.0, -0.3, -0.6, -0.9, -1.2], abs=1e-6)
+    assert paths["Z"][1, :2].tolist() == pytest.approx([0.0, -0.6], abs=1e-6) and np.isnan(paths["Z"][1, 2:]).all()
+    on_quarters = metrics.trajectories(result, 1.0, {"Z": -1.0}, points=5)["Z"][0]
+    assert on_quarters.tolist() == pytest.approx([0.0, -0.24, -0.48, -0.75, -0.99], abs=1e-6)
+    assert metrics.trajectories(result, 1.2, None) == {}

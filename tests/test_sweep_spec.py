@@ -450,6 +450,22 @@ def test_the_shipped_sweep_is_the_documented_spread():
                       "b": ["uniform", pytest.approx(0.9, rel=1e-15), pytest.approx(1.0, rel=1e-15)]}  # fmt: skip
 
 
+def test_the_shipped_gust_sweep_is_the_documented_spread():
+    """gust_robustness: gust_rejection's gust (start 2 s, 2 s long, 8 m/s east) with its start in 1-5 s,
+    its length and east peak +-50 %, a north peak of sigma 2 m/s, on a 1000-run Latin hypercube whose
+    gusts all end before the flight's 10 s."""
+    s = load_sweep("gust_robustness")
+    assert (s.runs, s.sampling, s.scenario.name, s.scenario.duration) == (1000, "latin", "gust_rejection", 10.0)
+    assert {v.name: (v.distribution, v.base, v.location, v.spread) for v in s.varied} == {
+        "0.start": ("uniform", 2.0, 1.0, 5.0), "0.duration": ("uniform", 2.0, 1.0, 3.0),
+        "0.amplitude.east": ("uniform", 8.0, 4.0, 12.0), "0.amplitude.north": ("normal", 0.0, 0.0, 2.0),
+    }  # fmt: skip
+    rows = s.samples()
+    assert np.all(rows["wind.0.start"] + rows["wind.0.duration"] < s.scenario.duration)
+    quarters = np.floor((rows["wind.0.amplitude.east"] - 4.0) / 2.0)  # a Latin hypercube: each quarter 250 runs
+    assert np.bincount(quarters.astype(int)).tolist() == [250, 250, 250, 250]
+
+
 # -- bad sweeps -----------------------------------------------------------------------------------
 
 UNIFORM = 'distribution = "uniform"\nrelative = 0.1\n'

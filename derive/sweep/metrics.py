@@ -52,8 +52,8 @@ from derive.sim.references import Constant, Setpoints, segments_of
 from derive.sim.result import Result
 
 __all__ = [
-    "AXES", "CRASH_SPEED", "FLIGHT_METRICS", "RISE", "SETTLING_BAND", "STEP_METRICS", "Metric", "Step", "evaluate",
-    "metric_names", "step_response", "steps_of",
+    "AXES", "CRASH_SPEED", "FLIGHT_METRICS", "RISE", "SETTLING_BAND", "STEP_METRICS", "TRAJECTORY_POINTS", "Metric", "Step",
+    "evaluate", "metric_names", "step_response", "steps_of", "trajectories", "trajectory_times",
 ]  # fmt: skip
 
 #: The referenced quantities that get step metrics: position (m, NED) and ZYX Euler angles (rad).
@@ -65,6 +65,8 @@ CRASH_SPEED = 1.0
 #: The rise time's levels (fractions of the step) and the settling band (a fraction of the step).
 RISE = (0.1, 0.9)
 SETTLING_BAND = 0.02
+#: The points of a downsampled trajectory (:func:`trajectories`): 101 equally spaced times, 0 to the end.
+TRAJECTORY_POINTS = 101
 _G = [p.name for p in PARAMS].index("g")  # every model's parameter vector starts with PARAMS
 
 
@@ -239,9 +241,8 @@ def evaluate(
     -------
     ``{name: (n,) array}`` in the order of :func:`metric_names`: bool flags, float metrics.
     """
-    t, x, n = result.t, result.x, result.n
-    finite = np.all(np.isfinite(x), axis=2)
-    alive = finite & (t[:, None] <= result.ended[None, :] + 1e-9)  # (K, n): the records each run reads
+    t, n = result.t, result.n
+    finite, alive = _alive(result)
     diverged = ~finite.all(axis=0)
     battery = "V_batt" in result.output_names
     finished = (result.ended >= duration - 1e-9 * max(1.0, duration)) & ~diverged
@@ -275,6 +276,34 @@ def evaluate(
             numbers["rms_error"] = np.sqrt(np.where(alive, error**2, 0.0).sum(axis=0) / alive.sum(axis=0))
         out |= {f"{axis}.{name}": value for name, value in numbers.items()}
     return out
+
+
+def _alive(result: Result) -> tuple[np.ndarray, np.ndarray]:
+    """(K, n) each: the records whose state is finite, and the records each run reads (finite and
+    not past the vehicle's end)."""
+    finite = np.all(np.isfinite(result.x), axis=2)
+    return finite, finite & (result.t[:, None] <= result.ended[None, :] + 1e-9)
+
+
+def trajectory_times(duration: float, points: int = TRAJECTORY_POINTS) -> np.ndarray:
+    """(points,) the times (s) a downsampled trajectory holds: equally spaced from 0 to ``duration``."""
+    return np.linspace(0.0, duration, points)
+
+
+def trajectories(
+    result: Result, duration: float, reference: Mapping[str, object] | None, points: int = TRAJECTORY_POINTS
+) -> dict[str, np.ndarray]:
+    """Every run's trajectory of each axis the reference sets, downsampled: ``{axis: (n, points)}``
+    float32 (m or rad), at :func:`trajectory_times`, each value the last record at or before the time
+    (no interpolation), NaN where the run no longer reads records (past its end, a state not finite).
+
+    Cheap beside the flight (a gather of ``points`` records): what the percentile bands of a sweep's
+    trajectories are drawn from (:mod:`derive.sweep.report`).
+    """
+    axes = [a for a in AXES if reference is not None and a in _signals(reference)]
+    t, (_, alive) = result.t, _alive(result)
+    k = np.clip(np.searchsorted(t, trajectory_times(duration, points) + 1e-9, side="right") - 1, 0, len(t) - 1)
+    return {a: np.where(alive[k], result.signals(a)[k], np.nan).T.astype(np.float32) for a in axes}
 
 
 def _impact_speed(result: Result, alive: np.ndarray) -> np.ndarray:

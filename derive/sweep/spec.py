@@ -106,7 +106,7 @@ from derive.wording import did_you_mean, shown
 
 __all__ = [
     "DISTRIBUTIONS", "GUST_FIELDS", "RELATIVE", "SAMPLINGS", "SWEEPS", "TOP_LEVEL", "VARIED_TABLES", "Batch", "Sweep", "SweepError",
-    "Varied", "key_id", "load_sweep", "parse_sweep", "sweep_path",
+    "Varied", "base_path", "key_id", "load_sweep", "parse_sweep", "sweep_path",
 ]  # fmt: skip
 
 #: The keys of a sweep file.
@@ -590,11 +590,16 @@ def _varied(origin: str, key: str, entry: object, scenario: Scenario, initial: M
     return Varied(key, table, name, base, distribution, center, width, points)
 
 
+def base_path(value: str, folder: Path) -> Path:
+    """The file of a sweep's base scenario ``value``: a shipped scenario's, or ``folder / value``."""
+    return scenario_path(value) if value in SCENARIOS else folder / value
+
+
 def _base_scenario(origin: str, value: object, folder: Path) -> tuple[Scenario, dict]:
     """The base scenario and its ``[initial]`` table as written."""
     if not isinstance(value, str):
         raise SweepError(f"{origin}: scenario must be a shipped scenario's name or a file, got {shown(value)}")
-    path = scenario_path(value) if value in SCENARIOS else folder / value
+    path = base_path(value, folder)
     if not path.is_file():
         raise SweepError(
             f"{origin}: scenario: {value}: no such file, and no shipped scenario of that name"
