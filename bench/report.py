@@ -12,6 +12,7 @@ at the time of the run).
 
 from __future__ import annotations
 
+import statistics
 import textwrap
 import time
 from pathlib import PurePath
@@ -406,6 +407,35 @@ def _simulation_context(results: dict) -> dict:
     return {"simulation": rows, "streaming": _streaming(sim.get("streaming"))}
 
 
+def _sweep_context(results: dict) -> dict:
+    """The sweep section (bench/sweepbench.py): throughputs side by side, the Dask overhead per chunk."""
+    sweep = results.get("sweep")
+    if not sweep:
+        return {"sweep": []}
+    single, together, cluster, w = sweep["single"], sweep["concurrent"], sweep["cluster"], sweep["workers"]
+    steps = sweep["runs"] * sweep["duration"] * sweep["rate"]
+    rows = [
+        ((f"one chunk of {single['chunk']} runs flown alone, one thread (`Batch.fly`, median of "
+         f"{len(single['flight_seconds'])})"), f"{statistics.median(single['flight_seconds']):.2f} s",
+         f"{single['steps_per_s']:,.0f}"),
+        (f"{w} x that (the target's reference)", "", f"{w * single['steps_per_s']:,.0f}"),
+        ((f"{w} processes at once without Dask, each a whole task (`fly_chunk`: samples, flight, metrics, "
+         "trajectories) per chunk"), f"{together['task_median']:.2f} s per chunk", f"{together['steps_per_s']:,.0f}"),
+        ((f"the sweep, {sweep['runs']:,} runs ({steps:.0e} vehicle steps) on the LocalCluster of {w} workers, "
+         "steady (from the first wave's last part to the last part)"), f"{cluster['window']:.1f} s",
+         f"**{cluster['steady_steps_per_s']:,.0f}**"),
+        ("the same, wall time from the call (the cluster's start and the workers' imports included)",
+         f"{cluster['wall']:.1f} s", f"{cluster['overall_steps_per_s']:,.0f}"),
+    ]  # fmt: skip
+    return {"sweep": rows, "sweep_numbers": {
+        "ratio": f"{sweep['ratio']:.2f}", "ratio_concurrent": f"{sweep['ratio_concurrent']:.2f}", "workers": w,
+        "overhead_ms": f"{1e3 * sweep['overhead_per_chunk']:.0f}", "chunk": sweep["chunk"], "parts": cluster["parts"],
+        "cpu_overhead_ms": f"{1e3 * sweep['cpu_overhead_per_chunk']:.0f}",
+        "cpu_per_chunk": f"{cluster['worker_cpu_per_chunk']:.2f}", "cpu_alone": f"{single['task_cpu_median']:.2f}",
+        "load": ", ".join(f"{v:.2f}" for v in cluster["load"]),
+    }}  # fmt: skip
+
+
 def _streaming(stream: dict | None) -> list[tuple[str, str, str]]:
     if not stream:
         return []
@@ -563,6 +593,7 @@ def markdown(results: dict) -> str:
         **_real_world_context(results),
         **_flight_context(results),
         **_simulation_context(results),
+        **_sweep_context(results),
         **_step_context(results),
     }
     return environment().get_template(TEMPLATE).render(**context).rstrip() + "\n"

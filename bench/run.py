@@ -44,7 +44,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from bench import cbench, diagnose, mcu, pybench, realworld, report, simbench, sources, stepjac
+from bench import cbench, diagnose, mcu, pybench, realworld, report, simbench, sources, stepjac, sweepbench
 from bench.cbench import CHECK_ROWS, TABLE_ROWS
 from bench.sources import BENCHED
 from derive import casadi_backend as cb
@@ -419,6 +419,7 @@ def run_all(args: argparse.Namespace) -> dict:
     }
     results["real_world_seconds"] = time.perf_counter() - section
     results["simulation"] = simbench.benchmark(3 if args.quick else 5)
+    results["sweep"] = sweepbench.benchmark(1000 if args.quick else sweepbench.RUNS)
     results["load_end"], results["busy_end"] = load(), busy()
     results["seconds"] = time.perf_counter() - started
     return results
