@@ -467,8 +467,11 @@ def test_sweeps_page_lists_every_key_and_metric():
     keys = [k for r in tables["A varied key"] for k in _code(r[0])]
     assert keys == ["distribution", *(k for ks in spec.DISTRIBUTIONS.values() for k in ks), *spec.RELATIVE, "points"]
     listed = [k for r in tables["What varies"] for k in _code(r[0])]
-    prefixes = [k.split(".<", 1)[0] for k in listed[:3]]
+    gust = [k for k in listed if k.startswith("wind.")]
+    listed = [k for k in listed if not k.startswith("wind.")]
+    prefixes = [k.split(".<", 1)[0] for k in (*listed[:3], gust[0])]
     assert prefixes == list(spec.VARIED_TABLES), "one row per varied table, in order"
+    assert [k.removeprefix("wind.<i>.") for k in gust] == list(spec.GUST_FIELDS)
     settings = [name for name, (loop, _) in numeric_parameters().items() if loop is None]
     assert listed[3:] == [f"controller.gains.{name}" for name in settings]
     rows = [r for r in _table_rows(_section(DOCS / "sweeps.md", "## Metrics")) if r[0] != "metric"]
