@@ -15,14 +15,15 @@ from collections.abc import Sequence
 from functools import cache
 
 from derive import options, physics
-from derive.airframes import DEFAULT_AIRFRAME, builtin_airframe
+from derive.airframes import DEFAULT_AIRFRAME, Airframe, builtin_airframe
+from derive.geometry import Geometry
 from derive.model import Model
 from derive.params import OPTION_SECTIONS
 from derive.wording import did_you_mean, shown
 
 __all__ = [
     "ALL_MODELS", "BASE_MODELS", "DC_AIRFRAME", "GENERATED_GEOMETRY_MODELS", "GEOMETRY_AIRFRAMES", "GEOMETRY_MODELS",
-    "KNOWN_MODELS", "REAL_WORLD", "build", "check_options", "custom", "default_airframe", "geometry_model",
+    "KNOWN_MODELS", "REAL_WORLD", "build", "check_options", "custom", "default_airframe", "geometry_model", "model_for",
 ]  # fmt: skip
 
 #: The built-in airframes with a rotor geometry, by the geometry's name: their models are named
@@ -116,3 +117,36 @@ def custom(base: str, chosen: tuple[str, ...]) -> Model:
     check_options(base, chosen)
     ordered = tuple(o for o in options.OPTIONS if o in chosen)
     return options.real_world(_base(base), ordered, "_".join((base, *ordered)))
+
+
+@cache
+def _derived(variant: str, geometry: Geometry, full_inertia: bool) -> Model:
+    return physics.derive_model(variant, geometry, full_inertia=full_inertia)
+
+
+def model_for(name: str, airframe: Airframe | None = None, chosen: tuple[str, ...] = ()) -> Model:
+    """The model ``name`` (with the options ``chosen``) for ``airframe``.
+
+    Where ``airframe`` declares a rotor geometry and ``name`` is ``<variant>_<its name>`` (a variant of
+    :data:`derive.physics.GEOMETRY_VARIANTS`), the model is derived for that geometry, at the
+    airframe's scale and with its rotors, with the full inertia tensor where the airframe declares
+    products of inertia (:attr:`derive.airframes.Airframe.products_of_inertia`); a built-in geometry
+    model flown on its own airframe is the catalog's. Any other ``name`` is :func:`build`'s (or,
+    with options, :func:`custom`'s).
+
+    Raises
+    ------
+    ValueError
+        What :func:`build`, :func:`custom` or :func:`check_options` refuse.
+    """
+    geometry = None if airframe is None else airframe.geometry
+    variant = next((v for v in physics.GEOMETRY_VARIANTS if geometry and name == f"{v}_{geometry.name}"), None)
+    if variant is None or (name in GEOMETRY_MODELS and builtin_airframe(GEOMETRY_AIRFRAMES[geometry.name]).geometry
+                           == geometry and not airframe.products_of_inertia):  # fmt: skip
+        return custom(name, chosen) if chosen else build(name)
+    model = _derived(variant, geometry, airframe.products_of_inertia)
+    if not chosen:
+        return model
+    check_options(physics.MODEL_NAMES[0], chosen)
+    ordered = tuple(o for o in options.OPTIONS if o in chosen)
+    return options.real_world(model, ordered, "_".join((name, *ordered)))

@@ -254,7 +254,9 @@ def _geometry_models(args: argparse.Namespace) -> list[Model]:
     if args.model:
         raise UsageError("--geometry derives the models of a geometry file: give --variant, not --model")
     geometry = load_geometry(args.geometry, args.scale)
-    models = [derive_model(v, geometry) for v in args.variant or GEOMETRY_VARIANTS]
+    # The full inertia tensor where the airframe declares products of inertia.
+    full = (builtin_airframe(DEFAULT_AIRFRAME) if args.airframe is None else resolve_airframe(args.airframe)).products_of_inertia
+    models = [derive_model(v, geometry, full_inertia=full) for v in args.variant or GEOMETRY_VARIANTS]
     if args.options is None:
         return models
     catalog.check_options(MODEL_NAMES[0], args.options)

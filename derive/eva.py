@@ -168,28 +168,20 @@ EULER_FLOAT_STEP_JACOBIANS = {
 }
 
 
-#: The off-diagonal inertia entries of the geometry models are proven at 0 (a symmetric frame): Euler's
-#: equation divides by the tensor's determinant, which an interval analysis of independent entries
-#: cannot keep away from 0 once the products may be non-zero (no relational domain ties them to the
-#: moments); positive definiteness is the airframe loader's check instead.
-INERTIA_PRODUCT_RANGE = Range(
-    0.0, 0.0, "products of inertia 0: independent intervals cannot bound a full tensor's determinant away from 0"
-)
-
-
 def _parameter_ranges(model: Model) -> dict[str, Range]:
-    """What the airframe loader accepts for each of ``model``'s parameters (the products of inertia:
-    :data:`INERTIA_PRODUCT_RANGE`)."""
+    """What the airframe loader accepts for each of ``model``'s parameters."""
     declared = {
         p.name: p
-        for p in (*PARAMS, *(p for section in OPTION_SECTIONS.values() for p in section), *thrust_scales(model.nrotors))
+        for p in (
+            *PARAMS, *INERTIA_PRODUCTS, *(p for section in OPTION_SECTIONS.values() for p in section),
+            *thrust_scales(model.nrotors),
+        )
     }
     names = {q.name for q in model.params}
     for section, narrowed in NARROWED_BY_SECTION.items():
         if names & {p.name for p in OPTION_SECTIONS[section]}:
             declared.update({p.name: p for p in narrowed})
-    ranges = {n: Range(p.low, p.high, p.reason) for n, p in declared.items()}
-    return ranges | {q.name: INERTIA_PRODUCT_RANGE for q in INERTIA_PRODUCTS}
+    return {n: Range(p.low, p.high, p.reason) for n, p in declared.items()}
 
 
 def envelope(model: Model) -> dict[str, list[Range]]:

@@ -332,11 +332,15 @@ def _geometry_rotors_of(geometry: Geometry, variant_name: str) -> _Rotors:
             (r.spin * w * sp.Matrix(r.axis) for r, w in zip(geometry.rotors, omegas)), sp.zeros(3, 1)
         )
     text = f"{n} rotors, geometry {geometry.name}: {geometry.description}"
-    return _Rotors(inputs, mix, plant, text, _geometry_rotors(geometry), INERTIA_PRODUCTS + scales, force, momentum)
+    return _Rotors(inputs, mix, plant, text, _geometry_rotors(geometry), scales, force, momentum)
 
 
 def derive_model(
-    variant_name: str, layout: str | Geometry, rotor_layout: tuple[rotors.Rotor, ...] | None = None
+    variant_name: str,
+    layout: str | Geometry,
+    rotor_layout: tuple[rotors.Rotor, ...] | None = None,
+    *,
+    full_inertia: bool = False,
 ) -> Model:
     """Derive one model variant for a rotor layout.
 
@@ -345,11 +349,16 @@ def derive_model(
     variant_name : one of ``VARIANTS``.
     layout : layout name; ``"plus"`` and ``"x"`` are built in, any other name needs ``rotor_layout``.
         Or a :class:`~derive.geometry.Geometry` (any number of rotors, tilted axes too), for the variants
-        :data:`GEOMETRY_VARIANTS`: the model is named ``<variant>_<geometry name>``, has the full
-        inertia tensor (:func:`inertia_tensor`) and each rotor's thrust scale Ct_i among its parameters
-        (:func:`derive.params.thrust_scales`); its allocation is the nominal geometry's (the file's Ct),
-        as a flight controller's mixer is, so a Ct_i changed in ``p`` changes the plant only.
+        :data:`GEOMETRY_VARIANTS`: the model is named ``<variant>_<geometry name>`` and has each rotor's
+        thrust scale Ct_i among its parameters (:func:`derive.params.thrust_scales`); its allocation
+        is the nominal geometry's (the file's Ct), as a flight controller's mixer is, so a Ct_i
+        changed in ``p`` changes the plant only.
     rotor_layout : rotor geometry (N rotors at given angles and spins), overriding the named layout.
+    full_inertia : with a geometry, the full inertia tensor (:func:`inertia_tensor`: Ixy, Ixz, Iyz
+        among the parameters) in place of the diagonal one; for an airframe that declares products of
+        inertia (:func:`derive.catalog.model_for` chooses it from the airframe). Euler's equation then
+        divides by the tensor's determinant, which the printed C computes as such: the Frama-C EVA
+        proof covers the diagonal models only (an interval analysis cannot keep it away from 0).
 
     Raises
     ------
@@ -362,6 +371,8 @@ def derive_model(
             raise GeometryError(f"geometry {layout.name}: give a geometry or a rotor_layout, not both")
         parts, layout = _geometry_rotors_of(layout, var.name), layout.name
     else:
+        if full_inertia:
+            raise GeometryError(f"{variant_name}_{layout}: the full inertia tensor is derived for a rotor geometry")
         parts = _layout_rotors(layout, rotor_layout)
     states, inputs, mix = var.states, parts.inputs, parts.mix
     omegas = [q.symbol for q in inputs]
@@ -389,7 +400,7 @@ def derive_model(
         rotation = frames.rotation_from_quat(quat)
         attitude_rate = frames.quat_rate(quat, rates)
 
-    full = parts.params != ()
+    full = full_inertia
     I = inertia_tensor() if full else inertia()
     accel = newton_translation(rotation, thrust if parts.force is None else parts.force, velocity)
     compact = sp.Matrix.vstack(velocity, attitude_rate, accel, euler_rotation(rates, I, parts.momentum))
@@ -411,7 +422,7 @@ def derive_model(
         layout_text=parts.text,
         states=states,
         inputs=inputs,
-        params=PARAMS + parts.params,
+        params=PARAMS + (INERTIA_PRODUCTS if full else ()) + parts.params,
         rhs_compact=sp.ImmutableMatrix(compact),
         intermediates=intermediates,
         generalized=rotors.GENERALIZED_INPUTS,

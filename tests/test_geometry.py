@@ -321,13 +321,13 @@ def test_airframe_without_a_geometry_has_none():
 @pytest.mark.parametrize("variant", ["rigid", "quat"])
 def test_a_layout_as_geometry_derives_the_same_model(variant):
     """The paper's X layout written as a geometry: its model is the built-in one where the frame is
-    symmetric (products of inertia 0) and every rotor's thrust scale is 1."""
+    symmetric and every rotor's thrust scale is 1."""
     model, today = derive_model(variant, layout_geometry("x")), build_model(f"{variant}_x")
     assert model.name == today.name == f"{variant}_x"
     nominal = {S(n): 0 for n in ("Ixy", "Ixz", "Iyz")} | {S(f"Ct{i}"): 1 for i in range(1, 5)}
     assert (model.rhs.xreplace(nominal) - today.rhs).applyfunc(sp.simplify) == sp.zeros(model.nx, 1)
     assert model.mixer_matrix.xreplace(nominal) == today.mixer_matrix and model.allocation == today.allocation
-    assert model.param_names == today.param_names + ("Ixy", "Ixz", "Iyz", "Ct1", "Ct2", "Ct3", "Ct4")
+    assert model.param_names == today.param_names + ("Ct1", "Ct2", "Ct3", "Ct4")
 
 
 @pytest.mark.parametrize("variant, name", [("rigid", "hex_x"), ("quat", "octa_cox")])

@@ -16,8 +16,8 @@ import sympy as sp
 from conftest import S, load
 from test_geometry import SHIPPED, px4_matrix
 
-from derive import catalog
-from derive.airframes import AirframeError, builtin_airframe, parse_airframe
+from derive import catalog, physics
+from derive.airframes import Airframe, AirframeError, builtin_airframe, parse_airframe
 from derive.analysis import hover_point, trim
 from derive.geometry import builtin_geometry
 from derive.options import real_world
@@ -112,10 +112,12 @@ def test_a_tilted_rotor_spinning_up_keeps_the_total_angular_momentum():
     """The rotor momentum follows each rotor's axis: with the motor lag, spinning quad_vtail's rotors up
     from rest (no thrust: b tiny, no air), the body's momentum I w plus the rotors' h stays zero
     (no external torque): a reaction along each tilted axis, not only about body z."""
-    vtail = real_world(derive_model("quat", builtin_geometry("quad_vtail")), ("lag",), "quat_quad_vtail_lag")
+    vtail = real_world(
+        derive_model("quat", builtin_geometry("quad_vtail"), full_inertia=True), ("lag",), "quat_quad_vtail_lag"
+    )
     frame = builtin_airframe("os4").with_geometry(builtin_geometry("quad_vtail"))
-    p = dict(zip(vtail.param_names, frame.values_for(vtail.params)))
-    p.update(b=1e-12, d=1e-15, Jr=6e-5, Ixy=2e-4, Ixz=-1e-4, Iyz=3e-4)
+    p = dict(zip(vtail.param_names, frame.values_for(vtail.params))) | {"Ixy": 2e-4, "Ixz": -1e-4, "Iyz": 3e-4}
+    p.update(b=1e-12, d=1e-15, Jr=6e-5)
     f = sp.lambdify([vtail.x, vtail.u], vtail.rhs.xreplace({S(k): v for k, v in p.items()}), "numpy")
     h = sp.lambdify([vtail.x], vtail.rotor_momentum.xreplace({S(k): v for k, v in p.items()}), "numpy")
     inertia = np.array(vtail.inertia.xreplace({S(k): v for k, v in p.items()}), dtype=float)
@@ -134,51 +136,56 @@ def test_a_tilted_rotor_spinning_up_keeps_the_total_angular_momentum():
     np.testing.assert_allclose(body, 0.0, atol=1e-9)
 
 
+def hexa_with_products() -> Airframe:
+    """The hexa_x airframe with products of inertia (each within a tenth of the moments)."""
+    data = tomllib.loads((SHIPPED.parent / "airframes" / "hexa_x.toml").read_text(encoding="utf-8"))
+    for key, value in (("Ixy", -2.0e-3), ("Ixz", 1.5e-3), ("Iyz", -1.0e-3)):
+        data["parameters"][key] = {"value": value, "unit": "kg m^2", "source": "test"}
+    return parse_airframe(data, "hexa_with_products.toml", SHIPPED.parent / "airframes")
+
+
 def test_full_inertia_tensor_conserves_angular_momentum_and_energy():
-    """Torque-free (rotors stopped, no rotor inertia), the generated rk4 of quat_hex_x with products of
-    inertia keeps the world angular momentum R I w and the energy w.I w / 2 (Euler's equations with
-    the full tensor: a diagonal one would precess differently and break both)."""
-    model = catalog.build("quat_hex_x")
-    generated = load(model.name)
-    p = params(model, Jr=0.0, Ixy=-2.0e-3, Ixz=1.5e-3, Iyz=-1.0e-3)
-    values = dict(zip(model.param_names, p))
-    inertia = np.array(
-        [[values["Ixx"], values["Ixy"], values["Ixz"]],
-         [values["Ixy"], values["Iyy"], values["Iyz"]],
-         [values["Ixz"], values["Iyz"], values["Izz"]]]
-    )  # fmt: skip
-    x = [0.0] * model.nx
+    """An airframe with products of inertia gets the full-tensor model (catalog.model_for): torque-free
+    (rotors stopped, no rotor inertia), RK4 of its equations keeps the world angular momentum R I w and
+    the energy w.I w / 2 (Euler's equations with the full tensor: the diagonal model, which would
+    precess differently, is refused for such an airframe)."""
+    frame = hexa_with_products()
+    model = catalog.model_for("quat_hex_x", frame)
+    assert {"Ixy", "Ixz", "Iyz"} <= set(model.param_names) and physics.FULL_INERTIA in model.assumptions
+    with pytest.raises(AirframeError, match="declares products of inertia .* diagonal inertia"):
+        frame.values_for(catalog.build("quat_hex_x").params)
+    values = dict(zip(model.param_names, frame.values_for(model.params))) | {"Jr": 0.0}
+    subs = {S(k): v for k, v in values.items()}
+    f = sp.lambdify([model.x], model.rhs.xreplace(subs | {w: 0.0 for w in model.u}), "numpy")
+    inertia = np.array(model.inertia.xreplace(subs), dtype=float)
+    x = np.zeros(model.nx)
     x[model.index("qw")] = 1.0
-    for name, w in zip(("p", "q", "r"), (1.0, -2.0, 0.5)):
-        x[model.index(name)] = w
     rates = [model.index(n) for n in ("p", "q", "r")]
     quat = [model.index(n) for n in ("qw", "qx", "qy", "qz")]
+    x[rates] = (1.0, -2.0, 0.5)
 
     def momentum(state):
-        qw, qx, qy, qz = (state[i] for i in quat)
+        qw, qx, qy, qz = state[quat]
         R = np.array([
             [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
             [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
             [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
         ])  # fmt: skip
-        w = np.array([state[i] for i in rates])
+        w = state[rates]
         return R @ inertia @ w, w @ inertia @ w / 2
 
     L0, T0 = momentum(x)
-    for _ in range(2000):  # 2 s at 1 ms
-        x = generated.rk4(x, [0.0] * model.nu, p, 1e-3)
+    dt = 1e-3
+    for _ in range(2000):  # 2 s
+        k1 = f(x).ravel()
+        k2 = f(x + dt / 2 * k1).ravel()
+        k3 = f(x + dt / 2 * k2).ravel()
+        k4 = f(x + dt * k3).ravel()
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x[quat] /= np.linalg.norm(x[quat])
     L, T = momentum(x)
     np.testing.assert_allclose(L, L0, rtol=0, atol=1e-9 * np.linalg.norm(L0))
     assert T == pytest.approx(T0, rel=1e-9)
-    # The products matter: the rates moved differently from the diagonal frame's.
-    diagonal = params(model, Jr=0.0)
-    y = [0.0] * model.nx
-    y[model.index("qw")] = 1.0
-    for name, w in zip(("p", "q", "r"), (1.0, -2.0, 0.5)):
-        y[model.index(name)] = w
-    for _ in range(2000):
-        y = generated.rk4(y, [0.0] * model.nu, diagonal, 1e-3)
-    assert max(abs(x[i] - y[i]) for i in rates) > 0.1
 
 
 def test_airframe_products_of_inertia_are_checked_as_a_tensor():

@@ -165,6 +165,11 @@ class Airframe:
         return frame
 
     @property
+    def products_of_inertia(self) -> bool:
+        """True when the file declares a non-zero Ixy, Ixz or Iyz (its models take the full tensor)."""
+        return any(self[q.name] != 0.0 for q in INERTIA_PRODUCTS)
+
+    @property
     def rotor_count(self) -> int:
         """The number of rotors: the geometry's, or the four of the built-in layouts."""
         return 4 if self.geometry is None else len(self.geometry.rotors)
@@ -177,6 +182,15 @@ class Airframe:
         AirframeError
             Naming the section the airframe lacks for an option parameter.
         """
+        names = {q.name for q in params}
+        declared = [n for n, v, _ in self.options if n in {q.name for q in INERTIA_PRODUCTS} and v != 0.0]
+        if declared and not {q.name for q in INERTIA_PRODUCTS} <= names:
+            raise AirframeError(
+                f"airframe {shown(self.name)} declares products of inertia ({', '.join(declared)}), but the model "
+                "has a diagonal inertia and would ignore them: use the model derived for the airframe's geometry "
+                "with the full tensor (derive.catalog.model_for, or a scenario naming <variant>_<geometry> with "
+                "this airframe), or remove them"
+            )
         out = []
         for q in params:
             try:

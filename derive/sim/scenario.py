@@ -216,7 +216,7 @@ def parse_scenario(data: Mapping, origin: str, name: str, folder: Path = Path(".
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"{origin}: seed must be a non-negative integer, got {shown(seed)}")
-    model = tables.model(origin, data)
+    model = tables.model(origin, data, folder)
     frame = tables.airframe(origin, data, model, folder)
     params = tables.params(origin, data, model, frame)
     plant_rate, control_rate, record_rate = tables.rates(origin, data)

@@ -59,7 +59,9 @@ def _table(origin: str, data: Mapping, key: str, allowed: tuple[str, ...] | None
     return table
 
 
-def model(origin: str, data: Mapping) -> Model:
+def model(origin: str, data: Mapping, folder: Path | None = None) -> Model:
+    """The scenario's model: a built-in one by name, or ``<variant>_<geometry>`` of the scenario's
+    airframe's own rotor geometry (:func:`derive.catalog.model_for`)."""
     if "model" not in data:
         raise ScenarioError(f"{origin}: missing key 'model' (one of {', '.join(catalog.ALL_MODELS)})")
     name, chosen = data["model"], data.get("options", [])
@@ -67,22 +69,25 @@ def model(origin: str, data: Mapping) -> Model:
         raise ScenarioError(f"{origin}: model must be a model name (a string), got {shown(name)}")
     if not isinstance(chosen, list) or not all(isinstance(o, str) for o in chosen):
         raise ScenarioError(f"{origin}: options must be a list of option names, got {shown(chosen)}")
-    if chosen:
+    frame = _named_airframe(origin, data["airframe"], folder) if "airframe" in data and folder is not None else None
+    own = frame is not None and frame.geometry is not None and name.endswith(f"_{frame.geometry.name}")
+    if chosen and not own:
         try:
             catalog.check_options(name, chosen)
         except ValueError as exc:
             message = exc.args[0]
             raise ScenarioError(f"{origin}: {message}" if message.startswith("options ") else f"{origin}: options: {message}") from None
     try:
-        if chosen:
-            return catalog.custom(name, tuple(chosen))
-        return catalog.build(name)
+        return catalog.model_for(name, frame, tuple(chosen))
     except (ValueError, KeyError) as exc:
         raise ScenarioError(f"{origin}: model: {exc.args[0]}") from None
 
 
 def airframe(origin: str, data: Mapping, model: Model, folder: Path) -> Airframe:
-    name = data.get("airframe", catalog.default_airframe(model))
+    return _named_airframe(origin, data.get("airframe", catalog.default_airframe(model)), folder)
+
+
+def _named_airframe(origin: str, name: object, folder: Path) -> Airframe:
     if not isinstance(name, str):
         raise ScenarioError(f"{origin}: airframe must be a built-in airframe's name or a file, got {shown(name)}")
     try:
