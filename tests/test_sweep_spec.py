@@ -585,3 +585,15 @@ def test_rows_outside_the_sweep_are_refused():
         s.samples(30, 41)
     with pytest.raises(SweepError, match=r"sweep.toml: rows: no column initial.Z; pass rows of Sweep.samples\(\)"):
         s.scenario_for(s.samples()[["run", "overrides.m"]])
+
+
+def test_a_sweep_of_a_scenario_with_a_rotor_failure_flies_the_failure():
+    """The base scenario's [[failures]] act on every run: quad_rotor_failure's rotor 1 stops at 1 s in
+    each vehicle of the batch, as in the scenario flown alone (the runs differ only in their mass)."""
+    s = sweep('runs = 2\nseed = 1\n[vary."overrides.m"]\ndistribution = "uniform"\nrelative = 0.05\n',
+              base='scenario = "quad_rotor_failure"\n')  # fmt: skip
+    batch = s.scenario_for(s.samples())
+    result = batch.fly()
+    t = result.t
+    assert np.all(result.u[t >= 1.0, :, 0] == 0.0) and np.all(result.u[t < 1.0, :, 0] > 0.0)
+    assert np.all(result.x[-1, :, batch.scenario.model.index("Z")] > -1.0)  # both fall, as alone

@@ -216,10 +216,11 @@ class Batch:
         return len(self.runs)
 
     def plant(self, backend: str = "c") -> Plant:
-        """The batch's plant: the base scenario's, with one parameter row per run."""
+        """The batch's plant: the base scenario's, with one parameter row per run, and its rotor
+        failures (:attr:`derive.sim.scenario.Scenario.failures`) for every run."""
         s = self.scenario
         return Plant(s.model, self.params, s.dt, ground=s.ground, wrap=s.wrap, rotor_limits=s.rotor_limits,
-                     backend=backend)  # fmt: skip
+                     backend=backend, failures=s.failures)  # fmt: skip
 
     def controller(self):
         """A fresh controller: the base scenario's, with the runs' gains where they vary."""
