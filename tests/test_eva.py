@@ -26,7 +26,7 @@ from conftest import GENERATED_C, ROOT, require_tool
 from derive import controllers, eva
 from derive.airframes import AirframeError, builtin_airframe, parse_airframe
 from derive.catalog import ALL_MODELS, build, default_airframe
-from derive.params import OPTION_SECTIONS, PARAMS
+from derive.params import OPTION_SECTIONS, PARAMS, thrust_scales
 
 NAME = "eva"
 RUN = re.compile(
@@ -375,7 +375,7 @@ def test_the_envelope_bounds_every_input_and_the_loader_s_parameter_ranges(name)
     model = build(name)
     bounds = eva.envelope(model)
     assert [len(bounds[a]) for a in ("x", "u", "p")] == [model.nx, model.nu, model.npar]
-    declared = {p.name: p for p in (*PARAMS, *(p for s in OPTION_SECTIONS.values() for p in s))}
+    declared = {p.name: p for p in (*PARAMS, *(p for s in OPTION_SECTIONS.values() for p in s), *thrust_scales(8))}
     for q, r in zip(model.params, bounds["p"], strict=True):
         if (q.name, name) != ("Jr", "quat_x_dc"):
             assert (r.low, r.high) == (declared[q.name].low, declared[q.name].high), q.name
