@@ -139,7 +139,7 @@ def _cpu_seconds() -> float:
 
 
 def on_cluster(path: Path, runs: int, chunk: int, workers: int) -> dict:
-    """The sweep on a LocalCluster as run_sweep makes its own (``derive.sweep.runner._client``) into a
+    """The sweep on a LocalCluster as run_sweep makes its own (``derive.sweep.runner.dask_client``) into a
     fresh folder: wall time from the cluster's start, part arrival times, and the workers' CPU seconds
     over the sweep (each worker warmed by a small chunk first: its imports are not counted)."""
     from derive.sweep import runner
@@ -149,7 +149,7 @@ def on_cluster(path: Path, runs: int, chunk: int, workers: int) -> dict:
     source = runner.sweep_source(path)
     arrivals: list[float] = []
     started = time.perf_counter()
-    with runner._client(None, workers) as client:
+    with runner.dask_client(None, workers) as client:
         client.run(runner.fly_chunk, source, source.hash(), 0, 8)  # every worker's imports, not in its CPU count
         cpu = client.run(_cpu_seconds)
         sweep_started = time.perf_counter()

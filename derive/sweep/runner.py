@@ -50,7 +50,7 @@ from derive.sweep.spec import SWEEPS, Sweep, SweepError, base_path, parse_sweep,
 from derive.wording import did_you_mean
 
 __all__ = [
-    "ALLOWED_FAILURES", "DEFAULT_CHUNK", "SweepSource", "fly_chunk", "load_results", "run_sweep", "sweep_source",
+    "ALLOWED_FAILURES", "DEFAULT_CHUNK", "SweepSource", "dask_client", "fly_chunk", "load_results", "run_sweep", "sweep_source",
     "usable_cores",
 ]  # fmt: skip
 
@@ -197,7 +197,7 @@ def _manifest(source: SweepSource, sweep: Sweep, digest: str) -> dict:
 
 
 @contextlib.contextmanager
-def _client(scheduler: str | None, workers: int) -> Iterator[object]:
+def dask_client(scheduler: str | None, workers: int) -> Iterator[object]:
     """A Dask client: of a new LocalCluster of ``workers`` processes, one thread each (each flight in
     one thread: ``QUADCOPTER_SIM_THREADS=1``), or of the running scheduler at ``scheduler``."""
     import dask
@@ -282,7 +282,7 @@ def _fly(source, digest, folder, chunks, scheduler, workers, progress, on_part, 
 
     failed = _failures(store.load_results(folder)) if done else 0
     bar = tqdm(total=source.runs, initial=done, unit="run", desc=source.name, disable=not progress, smoothing=0.1)
-    with bar, _client(scheduler, workers) as client:
+    with bar, dask_client(scheduler, workers) as client:
         pending = {
             client.submit(fly_chunk, source, digest, a, b, key=f"sweep-{source.name}-{digest[:12]}-{a}-{b}", pure=False)
             for a, b in chunks
