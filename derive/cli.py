@@ -1,5 +1,5 @@
 """The command line, ``quadcopter-derive`` (or ``python -m derive``): generate, check, linearize, compare,
-simulate, sweep, fmu, identify.
+simulate, sweep, tune, fmu, identify.
 
 This module parses and validates the arguments, calls :mod:`derive.manifest`, :mod:`derive.render` and
 :mod:`derive.analysis`, and formats their results as text. Every bad input ends with ``error: ...`` on
@@ -105,6 +105,7 @@ def _checked(test: Callable[[float], bool], requirement: str) -> Callable[[str],
 
 
 _positive = _checked(lambda v: v > 0, "must be a positive number")
+_percentile = _checked(lambda v: 0 < v <= 100, "a percentile must lie in (0, 100]")
 _tolerance = _checked(lambda v: v >= 0, "must be a finite number >= 0")
 _speed = _checked(
     lambda v: v >= 0,
@@ -409,6 +410,43 @@ def _sweep(args: argparse.Namespace) -> int:
     manifest = json.loads((folder / store.MANIFEST).read_text(encoding="utf-8"))
     print(report.summary(table, manifest), end="")
     print(f"{len(store.parts(folder))} part(s) in {folder}")
+    for path in written:
+        print(f"  {path}")
+    return 0
+
+
+def _tune(args: argparse.Namespace) -> int:
+    """Tune PID loops of a scenario on Dask; write the gains as a scenario fragment and the figures."""
+    from derive.sweep import tune  # dask, scipy.optimize: only for this command
+
+    out = _flight_folder(args.out)
+    if args.scheduler is not None and not re.fullmatch(r"[a-z]+://\S+:\d+", args.scheduler):
+        raise UsageError(f"--scheduler {args.scheduler}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
+    if args.scheduler is not None and args.workers is not None:
+        raise UsageError("--workers sets the size of the LocalCluster; a running cluster (--scheduler) has its own")
+    if args.percentile is not None and args.sweep is None:
+        raise UsageError("--percentile: a percentile of the runs' costs needs --sweep (one flight has one cost)")
+    loops = tuple(part.strip() for part in args.loops.split(",") if part.strip())
+    try:
+        result = tune.tune(args.scenario, loops, sweep=args.sweep, percentile=args.percentile, duration=args.duration,
+                           workers=args.workers, scheduler=args.scheduler, generations=args.generations,
+                           population=args.population, seed=args.seed)  # fmt: skip
+    except tune.TuneError as exc:
+        message = str(exc)
+        raise UsageError(f"--{message}" if message.startswith(("loops:", "percentile:", "duration:")) else message) from None
+    except (TimeoutError, OSError) as exc:
+        if args.scheduler is None:
+            raise
+        raise UsageError(f"--scheduler {args.scheduler}: no Dask scheduler answered ({exc})") from None
+    out.mkdir(parents=True, exist_ok=True)
+    written = [tune.write_fragment(result, out), *([] if args.no_figures else tune.figures(result, out))]
+    flights = "one flight" if result.runs == 1 else f"{result.runs} runs of {args.sweep}"
+    statistic = "" if result.runs == 1 else (" (mean)" if args.percentile is None else f" ({args.percentile:g}th percentile)")
+    print(f"tune {result.scenario}: {', '.join(result.loops)} over {flights} of {result.duration:g} s; "
+          f"{result.evaluations} candidates in {result.generations + 1} generations, {result.seconds:.0f} s")  # fmt: skip
+    print(f"cost{statistic}: {result.before:.6g} before (the scenario's gains), {result.after:.6g} after")
+    for name, value in result.tuned.items():
+        print(f"  {name}: {result.start[name]:g} -> {value:.6g}")
     for path in written:
         print(f"  {path}")
     return 0
@@ -744,7 +782,7 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
         description="Derive quadcopter plant models and write their C and Python; trim, linearize and compare them.",
     )
     sub = top.add_subparsers(
-        dest="command", required=True, metavar="{generate,check,linearize,compare,simulate,sweep,fmu,identify}"
+        dest="command", required=True, metavar="{generate,check,linearize,compare,simulate,sweep,tune,fmu,identify}"
     )
     gen = sub.add_parser(
         "generate", help="derive the models and write the C, the Python and docs/equations.md",
@@ -830,6 +868,7 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
                      help="c: the compiled generated C (default); casadi: no compiler needed, slower")  # fmt: skip
     sim.set_defaults(func=_simulate)
     _sweep_parser(sub)
+    _tune_parser(sub)
     fmu = sub.add_parser(
         "fmu", help="export models as FMI 2.0 FMUs (Model Exchange and Co-Simulation)",
         description="Build DIR/<model>.fmu from the generated C of each model: modelDescription.xml, "
@@ -868,6 +907,34 @@ def _sweep_parser(sub: argparse._SubParsersAction) -> None:
                      help="the address of a running Dask scheduler, instead of a LocalCluster")  # fmt: skip
     swp.add_argument("--no-figures", action="store_true", help="write only the parts and the manifest")
     swp.set_defaults(func=_sweep)
+
+
+def _tune_parser(sub: argparse._SubParsersAction) -> None:
+    tun = sub.add_parser(
+        "tune", help="tune PID loops of a scenario (the tutorial's cost, differential evolution on Dask)",
+        description="Tune kp, ki, kd of the named loops of SCENARIO's cascaded PID to minimize the integral of "
+        "Q e^2 + R u^2 (Q = 1, R = 10: the companion tutorial's Optimal_PID/OptPID.m; e the loop's error, u its "
+        "output), over its flight or the mean (or --percentile) over a sweep's runs; each generation of "
+        "candidates flies as batches of vehicles on Dask. Writes DIR/<scenario>_tuned.toml (a [controller.gains] "
+        "fragment) and DIR/<scenario>_tune_<loop>.png.",
+    )  # fmt: skip
+    tun.add_argument("scenario", metavar="SCENARIO", help="a shipped scenario's name or a scenario TOML file")
+    tun.add_argument("--loops", required=True, metavar="LOOP,...", help="the loops to tune, e.g. roll,pitch")
+    tun.add_argument("--sweep", default=None, metavar="SWEEP", help="a sweep of SCENARIO whose runs every candidate flies")
+    tun.add_argument("--percentile", type=_percentile, default=None, metavar="P",
+                     help="with --sweep: the P-th percentile of the runs' costs, P in (0, 100] (default: the mean)")  # fmt: skip
+    tun.add_argument("--duration", type=_positive, default=None, metavar="S", help="fly S seconds instead of the scenario's duration")  # fmt: skip
+    tun.add_argument("--generations", type=_count, default=12, metavar="N", help="generations of the search (default 12)")
+    tun.add_argument("--population", type=_count, default=8, metavar="N",
+                     help="candidates per generation per tuned gain (default 8)")  # fmt: skip
+    tun.add_argument("--seed", type=int, default=0, metavar="N", help="the search's seed (default 0)")
+    tun.add_argument("--out", default="build/tune", metavar="DIR", help="output folder (default: build/tune)")
+    tun.add_argument("--workers", type=_count, default=None, metavar="N",
+                     help="worker processes of the LocalCluster (default: one per core)")  # fmt: skip
+    tun.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="the address of a running Dask scheduler, instead of a LocalCluster")  # fmt: skip
+    tun.add_argument("--no-figures", action="store_true", help="write only the fragment")
+    tun.set_defaults(func=_tune)
 
 
 def _identify_parser(sub: argparse._SubParsersAction) -> None:

@@ -70,6 +70,7 @@ SLOW = (
     # the sweeps on Dask clusters (a LocalCluster, and dask scheduler / dask worker processes): seconds each
     "test_sweep_runner.py::test_the_table_is_the_same", "test_sweep_runner.py::test_an_interrupted_sweep",
     "test_sweep_runner.py::test_a_worker_killed", "test_sweep_runner.py::test_a_cluster_of_dask",
+    "test_tune.py::test_tuning_",  # a tuning on a LocalCluster: a minute or two
 )  # fmt: skip
 
 

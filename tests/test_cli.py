@@ -47,7 +47,7 @@ BAD_INVOCATIONS = [
     ("airframe is a folder", [*LIN, "--airframe", "{tmp}"], r"error: \S+: is a folder, not a parameter file; give the path of a \.toml file"),
     ("unknown model", ["linearize", "table7_plus"], r'argument MODEL: unknown model "table7_plus" \(did you mean "table6_plus"\?\); choose from table6_plus, table6_x'),
     ("no common layout", ["compare", "quat_x", "table6_x"], r"error: quat_x and table6_x have no common layout"),
-    ("no command", [], r"error: the following arguments are required: \{generate,check,linearize,compare,simulate,sweep,fmu,identify\}"),
+    ("no command", [], r"error: the following arguments are required: \{generate,check,linearize,compare,simulate,sweep,tune,fmu,identify\}"),
     ("root missing", ["generate", "--root", "/nonexistent/dir"], r"error: --root /nonexistent/dir: no such folder"),
     ("root is a file", ["generate", "--root", "{file}"], r"error: --root \S+/a_file: not a folder"),
     ("check root missing", ["check", "--root", "/nonexistent/dir"], r"error: --root /nonexistent/dir: no such folder"),

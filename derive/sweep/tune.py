@@ -38,7 +38,7 @@ import functools
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -154,7 +154,8 @@ class TuneResult:
 
     Attributes
     ----------
-    scenario, loops : what was tuned.
+    scenario, loops : what was tuned (the scenario's name).
+    path : the scenario as the workers load it (a shipped name, or the file's absolute path).
     start, tuned : the tuned parameters' values before and after (``kp_roll`` -> value).
     gains : the tuned scenario's gains with the tuned values in them.
     before, after : the cost of the start and of the tuned gains.
@@ -164,6 +165,7 @@ class TuneResult:
     """
 
     scenario: str
+    path: str
     loops: tuple[str, ...]
     start: dict[str, float]
     tuned: dict[str, float]
@@ -175,7 +177,6 @@ class TuneResult:
     runs: int
     duration: float
     seconds: float
-    files: tuple[Path, ...] = field(default=())
 
 
 def _unused(gains: PIDGains, scenario: Scenario) -> dict[str, str]:
@@ -221,14 +222,14 @@ def _checked(scenario: str, loops: Sequence[str], sweep: str | Path | None, perc
     if sweep is not None:
         try:
             source = sweep_source(sweep)
+            if source.scenario_text() != scenario_path(scenario).read_text(encoding="utf-8"):
+                raise TuneError(
+                    f"{source.origin}: its base scenario is {source.document().get('scenario')}, not {scenario}: a "
+                    "tuning flies the runs of a sweep of the scenario it tunes"
+                )
             spec = source.sweep()
         except SweepError as exc:
             raise TuneError(str(exc)) from None
-        if source.scenario_text() != scenario_path(scenario).read_text(encoding="utf-8"):
-            raise TuneError(
-                f"{source.origin}: its base scenario is {spec.scenario.name}, not {base.name}: a tuning flies the runs "
-                "of a sweep of the scenario it tunes"
-            )
         tuned = {parameter_name(loop, key) for loop in loops for key in TUNED_KEYS}
         clash = [v.key for v in spec.varied if v.name in tuned]
         if clash:
@@ -318,7 +319,7 @@ def tune(
     gains = controller.gains
     for name, value in tuned.items():
         gains = with_parameter(gains, name, value)
-    return TuneResult(base.name, loops, start, tuned, gains, float(before), float(after), int(found.nit), flown,
+    return TuneResult(base.name, path, loops, start, tuned, gains, float(before), float(after), int(found.nit), flown,
                       1 if source is None else source.runs, spec.duration, time.perf_counter() - began)  # fmt: skip
 
 
@@ -340,6 +341,54 @@ def fragment(result: TuneResult) -> str:
 def write_fragment(result: TuneResult, out: Path) -> Path:
     """``out/<scenario>_tuned.toml``: :func:`fragment`, written atomically."""
     return write_atomic(Path(out) / f"{result.scenario}_tuned.toml", fragment(result))
+
+
+# -- the figures -----------------------------------------------------------------------------------------
+
+#: The angle each attitude loop holds (its error is the setpoint minus it); other loops show their error.
+MEASURED = {"roll": "phi", "pitch": "theta", "yaw": "psi"}
+
+
+def figures(result: TuneResult, out: Path) -> list[Path]:
+    """``out/<scenario>_tune_<loop>.png`` per tuned loop: the loop's angle (or error) with its setpoint and
+    its output against time, with the start gains and the tuned ones (the scenario's one flight of the
+    tuning's duration). Drawn as :mod:`derive.sim.plots` draws (Agg, fixed size, no software stamp)."""
+    import matplotlib.style
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from derive.sim.plots import _RC, DPI, _png
+
+    spec = TuneSpec(result.path, result.duration, result.loops, tuple(result.start))
+    runs = _runs(spec)
+    flight, signals = _flights(spec, np.array([list(result.start.values()), list(result.tuned.values())]), runs)
+    t = flight.t[:-1]
+    written = []
+    for loop in result.loops:
+        with matplotlib.style.context("default"), matplotlib.rc_context(_RC):
+            fig = Figure(figsize=(10.0, 6.5), dpi=DPI)
+            FigureCanvasAgg(fig)
+            fig.suptitle(f"{result.scenario}: the {loop} loop before and after tuning "
+                         f"(cost {result.before:.4g} -> {result.after:.4g})")  # fmt: skip
+            top, bottom = fig.subplots(2, 1, sharex=True)
+            error = signals[f"error_{loop}"]
+            for v, (label, style) in enumerate((("before", "tab:gray"), ("after", "tab:blue"))):
+                if loop in MEASURED:
+                    measured = flight.signals(MEASURED[loop])[:-1, v]
+                    if v == 0:
+                        top.plot(t, measured + error[:, v], color="k", lw=0.8, ls="--", label="setpoint")
+                    top.plot(t, measured, color=style, label=f"{MEASURED[loop]}, {label}")
+                else:
+                    top.plot(t, error[:, v], color=style, label=f"error, {label}")
+                bottom.plot(t, signals[loop][:, v], color=style, label=label)
+            top.set_ylabel(f"{MEASURED.get(loop, 'error')}")
+            bottom.set_ylabel(f"{loop} output")
+            bottom.set_xlabel("t (s)")
+            top.legend(loc="upper right")
+            bottom.legend(loc="upper right")
+            path = Path(out) / f"{result.scenario}_tune_{loop}.png"
+            written.append(write_atomic(path, _png(fig)))
+    return written
 
 
 # -- the tuned loop's linearization -------------------------------------------------------------------
