@@ -381,16 +381,21 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_cluster(args: argparse.Namespace) -> None:
+    """``--scheduler`` an address, and not with ``--workers`` (sweep, tune)."""
+    if args.scheduler is not None and not re.fullmatch(r"[a-z]+://\S+:\d+", args.scheduler):
+        raise UsageError(f"--scheduler {args.scheduler}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
+    if args.scheduler is not None and args.workers is not None:
+        raise UsageError("--workers sets the size of the LocalCluster; a running cluster (--scheduler) has its own")
+
+
 def _sweep(args: argparse.Namespace) -> int:
     """Fly a sweep on Dask into DIR/<sweep>/ (resuming its parts), then write its figures and summary."""
     from derive.sweep import report, runner, store  # dask, pandas, pyarrow: only for this command
     from derive.sweep.spec import SweepError
 
     out = _flight_folder(args.out)
-    if args.scheduler is not None and not re.fullmatch(r"[a-z]+://\S+:\d+", args.scheduler):
-        raise UsageError(f"--scheduler {args.scheduler}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
-    if args.scheduler is not None and args.workers is not None:
-        raise UsageError("--workers sets the size of the LocalCluster; a running cluster (--scheduler) has its own")
+    _check_cluster(args)
     try:
         source = runner.sweep_source(args.sweep, args.runs)
         folder = out / source.name
@@ -420,10 +425,7 @@ def _tune(args: argparse.Namespace) -> int:
     from derive.sweep import tune  # dask, scipy.optimize: only for this command
 
     out = _flight_folder(args.out)
-    if args.scheduler is not None and not re.fullmatch(r"[a-z]+://\S+:\d+", args.scheduler):
-        raise UsageError(f"--scheduler {args.scheduler}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
-    if args.scheduler is not None and args.workers is not None:
-        raise UsageError("--workers sets the size of the LocalCluster; a running cluster (--scheduler) has its own")
+    _check_cluster(args)
     if args.percentile is not None and args.sweep is None:
         raise UsageError("--percentile: a percentile of the runs' costs needs --sweep (one flight has one cost)")
     loops = tuple(part.strip() for part in args.loops.split(",") if part.strip())
@@ -888,6 +890,14 @@ def parser(prog: str = PROG) -> argparse.ArgumentParser:
     return top
 
 
+def _cluster_options(cmd: argparse.ArgumentParser) -> None:
+    """``--workers`` and ``--scheduler``: the Dask cluster of sweep and tune (checked by :func:`_check_cluster`)."""
+    cmd.add_argument("--workers", type=_count, default=None, metavar="N",
+                     help="worker processes of the LocalCluster (default: one per core)")  # fmt: skip
+    cmd.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="the address of a running Dask scheduler, instead of a LocalCluster")  # fmt: skip
+
+
 def _sweep_parser(sub: argparse._SubParsersAction) -> None:
     swp = sub.add_parser(
         "sweep", help="fly a Monte-Carlo sweep (shipped name or TOML file) on Dask; write its table and figures",
@@ -899,12 +909,9 @@ def _sweep_parser(sub: argparse._SubParsersAction) -> None:
     swp.add_argument("--out", default="build/sweeps", metavar="DIR", help="output folder (default: build/sweeps)")
     swp.add_argument("--runs", type=_count, default=None, metavar="N",
                      help="the number of runs instead of the file's (another sample set, another folder hash)")  # fmt: skip
-    swp.add_argument("--workers", type=_count, default=None, metavar="N",
-                     help="worker processes of the LocalCluster (default: one per core)")  # fmt: skip
+    _cluster_options(swp)
     swp.add_argument("--chunk", type=_count, default=None, metavar="N",
                      help="runs per task (default: 100, fewer when that leaves a worker idle)")  # fmt: skip
-    swp.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                     help="the address of a running Dask scheduler, instead of a LocalCluster")  # fmt: skip
     swp.add_argument("--no-figures", action="store_true", help="write only the parts and the manifest")
     swp.set_defaults(func=_sweep)
 
@@ -929,10 +936,7 @@ def _tune_parser(sub: argparse._SubParsersAction) -> None:
                      help="candidates per generation per tuned gain (default 8)")  # fmt: skip
     tun.add_argument("--seed", type=int, default=0, metavar="N", help="the search's seed (default 0)")
     tun.add_argument("--out", default="build/tune", metavar="DIR", help="output folder (default: build/tune)")
-    tun.add_argument("--workers", type=_count, default=None, metavar="N",
-                     help="worker processes of the LocalCluster (default: one per core)")  # fmt: skip
-    tun.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                     help="the address of a running Dask scheduler, instead of a LocalCluster")  # fmt: skip
+    _cluster_options(tun)
     tun.add_argument("--no-figures", action="store_true", help="write only the fragment")
     tun.set_defaults(func=_tune)
 
