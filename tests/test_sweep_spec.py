@@ -569,7 +569,7 @@ def test_a_bad_base_scenario_is_named(tmp_path):
 
 def test_a_missing_sweep_file_is_named(tmp_path):
     with pytest.raises(SweepError, match=r"nothing.toml: no such file, and no shipped sweep of that name \(the shipped "
-                                         r"ones are tutorial_mass_spread\)"):  # fmt: skip
+                                         r"ones are gust_robustness, tutorial_mass_spread\)"):  # fmt: skip
         load_sweep(tmp_path / "nothing.toml")
     with pytest.raises(SweepError, match=r'^tutorial_mass: no such file, and no shipped sweep of that name \(did you '
                                          r'mean "tutorial_mass_spread"\?\)'):  # fmt: skip
