@@ -418,11 +418,12 @@ def test_the_command_refuses_a_folder_of_another_sweep(spread, tmp_path, capsys)
     folder = tmp_path / "spread"
     store.open_folder(folder, {"sweep": "spread", "hash": "f" * 64, "runs": 12, "seed": 5, "sweep_text": "other"})
     assert cli.main(["sweep", str(spread), "--out", str(tmp_path)]) == 2
-    err = capsys.readouterr().err
+    # The error line (a notice of a library being built, or a log line of Dask, may come before it).
+    (err,) = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
     assert err.startswith(f"error: {folder}: holds the results of another sweep (spread, hash ffffffffffff; this one is "
                           "spread, hash ")  # fmt: skip
     assert err.endswith(f"the sweep file, the base scenario's file, the part format differ); results of two sweeps do not "
-                        f"mix: give another --out, or delete {folder} to run this sweep afresh\n")  # fmt: skip
+                        f"mix: give another --out, or delete {folder} to run this sweep afresh")  # fmt: skip
 
 
 def test_a_bad_runs_or_chunk_in_python_is_named(spread, tmp_path):
