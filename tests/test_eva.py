@@ -62,7 +62,7 @@ def test_eva_proves_every_generated_c_file_free_of_run_time_errors():
     expected = {(n, p, e) for n in ALL_MODELS for p in eva.PRECISIONS for e in ("general", "rk4")}
     expected |= {(s.prefix, p, e) for n in ALL_MODELS for s in controllers.systems(build(n)) for p in eva.PRECISIONS
                  for e in ("general", "defaults")}  # fmt: skip
-    assert len(expected) == 48 + 96 and set(runs) == expected, output[-4000:]
+    assert len(expected) == 4 * len(ALL_MODELS) * 3 and set(runs) == expected, output[-4000:]
     not_proven = [m.group(0) for m in runs.values() if m["verdict"] != "proven" or m["alarms"] != "0"]
     assert not not_proven and status == 0, output[-8000:]
     # rk4's runs use the model's own airframe.
