@@ -483,6 +483,10 @@ def _metadata(sc: Scenario, result: Result) -> str:
         "rates_hz": {"plant": 1.0 / sc.dt, "control": sc.control_rate, "record": sc.record_rate},
         "reason": result.reason,
         "flight_time_s": float(result.ended[0]),
+        # [[failures]]: each failing rotor (1-based, the model's Omega<i>) and when it stops (s)
+        "failures": [] if sc.failures is None else [
+            {"rotor": i + 1, "time_s": float(t)} for i, t in enumerate(sc.failures) if np.isfinite(t)
+        ],
         "csv": f"{sc.name}.csv",
         "columns": [{"name": name, "unit": unit} for name, unit in sc.units().items()],
         "versions": versions,

@@ -248,6 +248,14 @@ def test_the_metadata_names_scenario_model_units_and_versions(tmp_path, capsys):
     assert (units["t"], units["Z"], units["phi"], units["Z_dot"], units["Omega1"]) == ("s", "m", "rad", "m/s", "rad/s")
     assert (meta["scenario"], meta["model"], meta["airframe"]) == ("tutorial_thrust", "table6_x", "ferry_tutorial")
     assert set(meta["versions"]) >= {"quadcopter-derive", "numpy", "sympy", "casadi", "python"}
+    assert meta["failures"] == []
+
+
+def test_the_metadata_names_the_rotor_failures(tmp_path):
+    """quad_rotor_failure's [[failures]] (rotor 1 at 1 s) in the JSON beside its CSV."""
+    assert main(["simulate", "quad_rotor_failure", "--out", str(tmp_path), "--no-figures"]) == 0
+    meta = json.loads((tmp_path / "quad_rotor_failure.json").read_text(encoding="utf-8"))
+    assert meta["failures"] == [{"rotor": 1, "time_s": 1.0}]
 
 
 def test_a_long_record_keeps_a_bounded_digest_with_every_extreme():
