@@ -24,6 +24,7 @@ from derive.wording import did_you_mean, shown
 __all__ = [
     "ALL_MODELS", "BASE_MODELS", "DC_AIRFRAME", "GENERATED_GEOMETRY_MODELS", "GEOMETRY_AIRFRAMES", "GEOMETRY_MODELS",
     "KNOWN_MODELS", "REAL_WORLD", "build", "check_options", "custom", "default_airframe", "geometry_model", "model_for",
+    "with_options",
 ]  # fmt: skip
 
 #: The built-in airframes with a rotor geometry, by the geometry's name: their models are named
@@ -90,20 +91,48 @@ def check_options(base: str, chosen: Sequence[str]) -> None:
     """Refuse what :func:`custom` cannot build: an option that is not one of
     :data:`derive.options.OPTIONS` (named, with the closest one and the known ones), a base that is
     not one of :data:`BASE_MODELS` (a real-world model says which options it has), or no option."""
-    unknown = [o for o in chosen if o not in options.OPTIONS]
-    if unknown:
-        raise ValueError(
-            f"unknown option {shown(unknown[0])}{did_you_mean(unknown[0], options.OPTIONS)}; "
-            f"the options are {', '.join(options.OPTIONS)}"
-        )
+    _refuse_unknown(chosen)
     if base not in BASE_MODELS:
         own = f" (a built-in model with its own options: {', '.join(REAL_WORLD[base][1])})" if base in REAL_WORLD else ""
         raise ValueError(
             f"options apply to the base models {', '.join(BASE_MODELS)}, not {shown(base)}"
             f"{did_you_mean(base, BASE_MODELS)}{own}"
         )
+    _refuse_none(base, chosen)
+
+
+def _refuse_unknown(chosen: Sequence[str]) -> None:
+    unknown = [o for o in chosen if o not in options.OPTIONS]
+    if unknown:
+        raise ValueError(
+            f"unknown option {shown(unknown[0])}{did_you_mean(unknown[0], options.OPTIONS)}; "
+            f"the options are {', '.join(options.OPTIONS)}"
+        )
+
+
+def _refuse_none(base: str, chosen: Sequence[str]) -> None:
     if not chosen:
         raise ValueError(f"no options given for {base}: choose from {', '.join(options.OPTIONS)}")
+
+
+def _with(model: Model, chosen: Sequence[str]) -> Model:
+    """``model`` with the options ``chosen`` (checked), named ``<model>_<option>_...`` in the order of
+    :data:`derive.options.OPTIONS`."""
+    ordered = tuple(o for o in options.OPTIONS if o in chosen)
+    return options.real_world(model, ordered, "_".join((model.name, *ordered)))
+
+
+def with_options(model: Model, chosen: Sequence[str]) -> Model:
+    """Any base model (a derived one too, such as a geometry's) with the options ``chosen``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown option, or none.
+    """
+    _refuse_unknown(chosen)
+    _refuse_none(model.name, chosen)
+    return _with(model, chosen)
 
 
 def custom(base: str, chosen: tuple[str, ...]) -> Model:
@@ -115,8 +144,7 @@ def custom(base: str, chosen: tuple[str, ...]) -> Model:
         What :func:`check_options` refuses.
     """
     check_options(base, chosen)
-    ordered = tuple(o for o in options.OPTIONS if o in chosen)
-    return options.real_world(_base(base), ordered, "_".join((base, *ordered)))
+    return _with(_base(base), chosen)
 
 
 @cache
@@ -141,12 +169,10 @@ def model_for(name: str, airframe: Airframe | None = None, chosen: tuple[str, ..
     """
     geometry = None if airframe is None else airframe.geometry
     variant = next((v for v in physics.GEOMETRY_VARIANTS if geometry and name == f"{v}_{geometry.name}"), None)
-    if variant is None or (name in GEOMETRY_MODELS and builtin_airframe(GEOMETRY_AIRFRAMES[geometry.name]).geometry
-                           == geometry and not airframe.products_of_inertia):  # fmt: skip
+    builtin = variant is not None and name in GEOMETRY_MODELS and not airframe.products_of_inertia and (
+        builtin_airframe(GEOMETRY_AIRFRAMES[geometry.name]).geometry == geometry
+    )
+    if variant is None or builtin:
         return custom(name, chosen) if chosen else build(name)
     model = _derived(variant, geometry, airframe.products_of_inertia)
-    if not chosen:
-        return model
-    check_options(physics.MODEL_NAMES[0], chosen)
-    ordered = tuple(o for o in options.OPTIONS if o in chosen)
-    return options.real_world(model, ordered, "_".join((name, *ordered)))
+    return with_options(model, chosen) if chosen else model

@@ -40,8 +40,8 @@ from derive.catalog import ALL_MODELS, BASE_MODELS
 from derive.geometry import GeometryError, load_geometry
 from derive.manifest import all_outputs, outputs_for
 from derive.model import Model
-from derive.options import OPTIONS, real_world
-from derive.physics import GEOMETRY_VARIANTS, MODEL_NAMES, build_model, derive_model
+from derive.options import OPTIONS
+from derive.physics import GEOMETRY_VARIANTS, MODEL_NAMES, build_model
 from derive.render import Output
 from derive.sim.errors import ScenarioError, SimulationError
 from derive.wording import did_you_mean, shown
@@ -232,11 +232,11 @@ def _selected_models(names: Sequence[str] | None) -> tuple[str, ...]:
 _JOBS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def _built_models(args: argparse.Namespace) -> list[Model]:
+def _built_models(args: argparse.Namespace, airframe: Airframe | None = None) -> list[Model]:
     """The models of ``--model`` (default: all), or with ``--options`` the base models of
     ``--model`` with those options (:func:`derive.catalog.custom`)."""
     if getattr(args, "geometry", None) is not None:
-        return _geometry_models(args)
+        return _geometry_models(args, airframe)
     models = _selected_models(args.model)
     if args.options is None:
         return [catalog.build(m) for m in models]
@@ -249,19 +249,15 @@ def _built_models(args: argparse.Namespace) -> list[Model]:
     return [catalog.custom(m, args.options) for m in models]
 
 
-def _geometry_models(args: argparse.Namespace) -> list[Model]:
-    """``generate --geometry FILE [--scale S] [--variant V] [--options LIST]``: the models of a PX4
-    geometry file, ``<variant>_<file stem>`` (with ``_<options>``), both geometry variants by default."""
+def _geometry_models(args: argparse.Namespace, airframe: Airframe) -> list[Model]:
+    """``generate --geometry FILE [--scale S] [--variant V] [--options LIST]``: the models of ``airframe``
+    (the geometry file's rotors on the airframe's values), ``<variant>_<file stem>`` (with
+    ``_<options>``), both geometry variants by default (:func:`derive.catalog.model_for`: the full
+    inertia tensor where the airframe declares products of inertia)."""
     if args.model:
         raise UsageError("--geometry derives the models of a geometry file: give --variant, not --model")
-    geometry = load_geometry(args.geometry, args.scale)
-    # The full inertia tensor where the airframe declares products of inertia.
-    full = (builtin_airframe(DEFAULT_AIRFRAME) if args.airframe is None else resolve_airframe(args.airframe)).products_of_inertia
-    models = [derive_model(v, geometry, full_inertia=full) for v in args.variant or GEOMETRY_VARIANTS]
-    if args.options is None:
-        return models
-    catalog.check_options(MODEL_NAMES[0], args.options)
-    return [real_world(m, args.options, "_".join((m.name, *args.options))) for m in models]
+    names = [f"{v}_{airframe.geometry.name}" for v in args.variant or GEOMETRY_VARIANTS]
+    return [catalog.model_for(n, airframe, tuple(args.options or ())) for n in names]
 
 
 def _relocated(outputs: list[Output]) -> list[Output]:
@@ -517,7 +513,7 @@ def _generate(args: argparse.Namespace) -> int:
         # reported at once, and a run refused on the way leaves nothing behind.
         out = _output_folder(args.out)
         _refuse_committed_folder(out, Path("." if args.root is None else args.root))
-        outputs = _relocated(outputs_for(_built_models(args), airframe, _JOBS))
+        outputs = _relocated(outputs_for(_built_models(args, airframe), airframe, _JOBS))
         out.mkdir(exist_ok=True)
         changed = render.write_outputs(outputs, out, remove_stale=False)
         where = f"written in {out}"

@@ -400,8 +400,7 @@ def derive_model(
         rotation = frames.rotation_from_quat(quat)
         attitude_rate = frames.quat_rate(quat, rates)
 
-    full = full_inertia
-    I = inertia_tensor() if full else inertia()
+    I = inertia_tensor() if full_inertia else inertia()
     accel = newton_translation(rotation, thrust if parts.force is None else parts.force, velocity)
     compact = sp.Matrix.vstack(velocity, attitude_rate, accel, euler_rotation(rates, I, parts.momentum))
     intermediates = tuple(zip(rotors.GENERALIZED_INPUTS, list(mix.U)))
@@ -412,7 +411,8 @@ def derive_model(
         momentum = parts.momentum
     names = [q.name for q in states]
     quaternion = tuple(names.index(q.name) for q in _QUATERNION) if set(_QUATERNION) <= set(states) else ()
-    replaced = {LAYOUT_ROTORS: parts.assumption, _DIAGONAL_INERTIA: FULL_INERTIA if full else _DIAGONAL_INERTIA}
+    inertia_assumption = FULL_INERTIA if full_inertia else _DIAGONAL_INERTIA
+    replaced = {LAYOUT_ROTORS: parts.assumption, _DIAGONAL_INERTIA: inertia_assumption}
     return Model(
         name=f"{var.name}_{layout}",
         variant=var.name,
@@ -422,7 +422,7 @@ def derive_model(
         layout_text=parts.text,
         states=states,
         inputs=inputs,
-        params=PARAMS + (INERTIA_PRODUCTS if full else ()) + parts.params,
+        params=PARAMS + (INERTIA_PRODUCTS if full_inertia else ()) + parts.params,
         rhs_compact=sp.ImmutableMatrix(compact),
         intermediates=intermediates,
         generalized=rotors.GENERALIZED_INPUTS,

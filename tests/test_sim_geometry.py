@@ -48,7 +48,7 @@ def flights():
 def test_iris_on_quad_wide_hovers_and_follows_its_steps(flights):
     r = flights["iris_steps"]
     t = r.t
-    assert r.ended is False or np.all(np.isfinite(r.x))
+    assert np.all(np.isfinite(r.x))
     before = t < 1.0
     assert np.abs(r.signal("X").ravel()[before]).max() < 1e-9 and np.abs(r.signal("Z").ravel()[before] + 2).max() < 1e-9
     assert settling_time(t, r.signal("X").ravel(), 1.0, 6.0, 1.0, 1.0) < 4.5
