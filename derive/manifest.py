@@ -10,6 +10,7 @@ from derive import codegen, controllers, docs
 from derive.airframes import Airframe, builtin_airframe
 from derive.catalog import ALL_MODELS, build, default_airframe
 from derive.controllers import codegen as controller_codegen
+from derive.estimator import codegen as ekf_codegen
 from derive.model import Model
 from derive.render import Output
 
@@ -51,15 +52,19 @@ def outputs_for(models: list[Model], airframe: Airframe | None = None, jobs: int
 
 
 def _units(models: list[Model]) -> list[str]:
-    """The C units the build fragments list: each model, then each of its controllers."""
-    return [m.name for m in models] + [s.prefix for m in models for s in controllers.systems(m)]
+    """The C units the build fragments list: each model, then each of its controllers, then the EKFs."""
+    return ([m.name for m in models] + [s.prefix for m in models for s in controllers.systems(m)]
+            + [f"{m.name}_ekf" for m in models if ekf_codegen.has_ekf(m)])  # fmt: skip
 
 
 def _model_outputs(model: Model, frame: Airframe) -> list[Output]:
-    """The plant's C and Python, then each of its controllers' (:func:`derive.controllers.systems`)."""
+    """The plant's C and Python, then each of its controllers' (:func:`derive.controllers.systems`), then
+    its EKF's, for a model with sensor outputs (:mod:`derive.estimator`)."""
     outputs = codegen.c_outputs(model, frame) + codegen.python_outputs(model, frame)
     for system in controllers.systems(model):
         outputs += controller_codegen.c_outputs(system, f"{model.name}.h") + controller_codegen.python_outputs(system)
+    if ekf_codegen.has_ekf(model):
+        outputs += ekf_codegen.c_outputs(model) + ekf_codegen.python_outputs(model)
     return outputs
 
 

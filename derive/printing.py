@@ -411,8 +411,9 @@ def local_names(model: Model) -> dict[sp.Symbol, tuple[str, str, int]]:
 
 
 #: The arrays a body loads, in the order it loads them: a plant's x, u, p, U and a stage's sines
-#: and cosines (sc); a controller's (:mod:`derive.controllers`) memory z, inputs w and parameters k.
-_LOAD_ORDER = ("x", "u", "p", "U", "sc", "z", "w", "k")
+#: and cosines (sc); a controller's (:mod:`derive.controllers`) memory z, inputs w and parameters k;
+#: an EKF's (:mod:`derive.estimator`) state after the step, step Jacobian, covariances and measurement.
+_LOAD_ORDER = ("x", "u", "p", "U", "sc", "z", "w", "k", "x_next", "A_d", "P", "Q", "y")
 
 
 def load_order(load: tuple[str, str, int]) -> tuple[int, int]:
