@@ -17,8 +17,9 @@ their upper triangles (symmetric by contract).
 
 Updates (:func:`measurement`), one per sensor group the model measures (:data:`GROUPS`): the
 residual ``nu = y - h(x, u, p)`` (angles wrapped to [-pi, pi]; a measured quaternion's residual is the
-rotation vector ``2 sign(w) vec(q_hat^-1 (x) y_q)``, three entries) and its Jacobian ``H = d nu / d e``
-(``dh/dx E(x)``; the identity on ``rot`` for a measured quaternion), both printed with CSE. The
+rotation vector ``2 sign(w) vec(q_hat^-1 (x) y_q)``, three entries) and its Jacobian ``H = -d nu / d e``
+(``dh/dx E(x)``; for a measured quaternion ``sign(w) (w I - [v]x)`` with ``(w, v) = q_hat^-1 (x) y_q``,
+the identity when the two agree), both printed with CSE. The
 generated update processes the group's entries one at a time with one linearization at the prior
 (``R`` diagonal: independent noise per entry, as the sensor models draw it), which equals the batched
 update; each entry's covariance update is the Joseph form ``(I - k h) P (I - k h)^T + r k k^T``,
@@ -334,13 +335,21 @@ def measurement(model: Model, group: str) -> Measurement:
     for k, name in enumerate(g.outputs):
         if name in quat:
             if name.endswith("_qw"):
-                measured = [y[g.outputs.index(f"{name[:-3]}_{c}")] for c in _QUATERNION]
+                measured = sp.Matrix([y[g.outputs.index(f"{name[:-3]}_{c}")] for c in _QUATERNION])
                 q_hat = [x[i] for i in flt.quaternion]
-                relative = _left([q_hat[0], -q_hat[1], -q_hat[2], -q_hat[3]]) * sp.Matrix(measured)
+                relative = _left([q_hat[0], -q_hat[1], -q_hat[2], -q_hat[3]]) * measured
+                # the residual's sign follows the relative rotation's scalar part at the estimate
                 sign = sp.Piecewise((-2, relative[0] < 0), (2, True))
+                # H = -d nu / d e at e = 0, q = q_hat (x) [1, e / 2]: sign (w I - [v]x) with (w, v) = relative
+                e = sp.symbols("e_x e_y e_z", real=True)
+                q = _left(q_hat) * sp.Matrix([1, e[0] / 2, e[1] / 2, e[2] / 2])
+                moved = _left([q[0], -q[1], -q[2], -q[3]]) * measured
                 for c in range(3):
                     nu.append(sign * relative[1 + c])
-                    H.append([1 if j == flt.rotation[c] else 0 for j in range(flt.ne)])
+                    row = [0] * flt.ne
+                    for k, j in enumerate(flt.rotation):
+                        row[j] = sp.expand(-sign * sp.diff(moved[1 + c], e[k]).subs(dict.fromkeys(e, 0)))
+                    H.append(row)
             continue
         difference = y[k] - h[k]
         nu.append(_wrapped(difference) if name.rsplit("_", 1)[-1] in _ANGLES else difference)
