@@ -344,3 +344,85 @@ def test_the_quaternion_models_updates_equal_filterpy_on_the_error_state(c_filte
             _close(xo, Po, x_ref, reference.P, f"{group.name} {label}", tol=1e-6)
             innovation = reference.y.ravel()
             assert nis == pytest.approx(innovation @ np.linalg.solve(reference.S, innovation), rel=1e-6)
+
+
+#: The consistency flights: 100 seeded flights of 3 s at 100 Hz near hover, the IMU fused every step and
+#: the motion capture every 10th.
+FLIGHTS, STEPS, MOCAP_EVERY = 100, 300, 10
+
+
+def _flights(c, name, measurement_scale=1.0):
+    """Fly FLIGHTS truths and their filters (the generated double C, gates on); returns the NEES of
+    every flight after every step's updates (FLIGHTS, STEPS) and the IMU's NIS (FLIGHTS, STEPS).
+
+    Each truth starts at a draw from the filter's initial covariance about hover, steps with the
+    plant's rk4 and the process noise Q in the error coordinates (the exact exponential for the
+    attitude) and measures with the sensor noise R: y = h(x) + v, a quaternion as q (x) exp(v_rot).
+    The filters are told R times ``measurement_scale``."""
+    model, p, x0, u0 = _hover(name)
+    plant, _ = _python(name)
+    flt = ekf_math.ekf(model)
+    ne = flt.ne
+    scales = _noise_scales(model)
+    Q = np.diag((scales * 0.02) ** 2)
+    P0 = np.diag((scales * 0.5) ** 2)
+    groups = {g.name: g for g in flt.groups}
+    imu, mocap = groups["imu"], groups["mocap"]
+    R = {g.name: np.array([_variance(n) for n in g.residuals]) for g in (imu, mocap)}
+    rows = {g.name: [model.output_names.index(n) for n in g.outputs] for g in (imu, mocap)}
+    nees, nis = np.zeros((FLIGHTS, STEPS)), np.zeros((FLIGHTS, STEPS))
+    u = np.array(u0)
+    for flight in range(FLIGHTS):
+        rng = np.random.default_rng(1000 + flight)
+        x_hat, P = np.array(x0), P0.ravel().copy()
+        truth = _plus(flt, x0, rng.multivariate_normal(np.zeros(ne), P0))
+        for step in range(STEPS):
+            truth = _plus(flt, np.array(plant.rk4(list(truth), list(u), list(p), DT)), rng.multivariate_normal(np.zeros(ne), Q))
+            x_hat, P = c.predict(x_hat, P, u, p, DT, Q.ravel())
+            h = np.array(plant.h(list(truth), list(u), list(p)))
+            for group in (imu, mocap) if step % MOCAP_EVERY == 0 else (imu,):
+                noise = rng.normal(0, np.sqrt(R[group.name]))
+                y = h[rows[group.name]].copy()
+                quat = [i for i, n in enumerate(group.outputs) if n.rsplit("_", 1)[-1] in ("qw", "qx", "qy", "qz")]
+                plain = [i for i in range(len(y)) if i not in quat]
+                y[plain] += noise[: len(plain)]
+                if quat:
+                    y[quat] = _plus(flt, np.concatenate([np.zeros(3), y[quat], np.zeros(model.nx - 7)]),
+                                    np.concatenate([np.zeros(3), noise[len(plain):], np.zeros(ne - 6)]))[3:7]  # fmt: skip
+                x_hat, P, value = c.update(group.name, x_hat, P, u, y, p, R[group.name] * measurement_scale)
+                if group is imu:
+                    nis[flight, step] = value
+            e = _minus(flt, truth, x_hat)
+            nees[flight, step] = e @ np.linalg.solve(P.reshape(ne, ne), e)
+    return nees, nis, ne, len(imu.residuals)
+
+
+def _inside(values, dof):
+    """The share of checkpoints whose average over the flights lies in the two-sided 95 % band of
+    chi-square(FLIGHTS dof) / FLIGHTS."""
+    low, high = scipy.stats.chi2.ppf([0.025, 0.975], FLIGHTS * dof) / FLIGHTS
+    mean = values.mean(axis=0)
+    return float(np.mean((mean >= low) & (mean <= high)))
+
+
+@pytest.fixture(scope="module")
+def consistency(c_filters):
+    """The quaternion model's flights, with the true noise and with R scaled by 0.01."""
+    c = c_filters[QUAT][0]
+    assert QUAT == "quat_x_real" and c.ne == 16
+    return {scale: _flights(c, QUAT, scale) for scale in (1.0, 0.01)}
+
+
+def test_the_filter_is_consistent_over_100_flights(consistency):
+    """Bar-Shalom's test: at each of the 300 checkpoints the average NEES over 100 independent flights
+    lies in the 95 % band of chi-square(100 NE) / 100 at 90 % of the checkpoints or more; the IMU's
+    average NIS likewise with its 6 degrees of freedom."""
+    nees, nis, ne, m = consistency[1.0]
+    assert _inside(nees, ne) >= 0.9, f"NEES: {_inside(nees, ne):.2f} of checkpoints, mean {nees.mean():.2f} for {ne}"
+    assert _inside(nis, m) >= 0.9, f"NIS: {_inside(nis, m):.2f} of checkpoints, mean {nis.mean():.2f} for {m}"
+
+
+def test_a_filter_told_a_hundredth_of_the_measurement_noise_fails_the_test(consistency):
+    nees, nis, ne, m = consistency[0.01]
+    assert _inside(nees, ne) < 0.9 and _inside(nis, m) < 0.9
+    assert nis.mean() > 10 * m

@@ -144,7 +144,7 @@ def c_outputs(model: Model) -> list[render.Output]:
                                       for t in C_TARGETS}})]  # fmt: skip
     ne = common["ne"]
     for target in C_TARGETS:
-        printer = lambda names, precision=target.precision: _CPrinter(names, precision)  # noqa: E731
+        printer = lambda names, precision=target.precision: _CPrinter(names, precision)
         propagate = _printed(None, _propagation_kernel(model), printer({s: n[0] for s, n in _propagation_names(model).items()}),
                              _propagation_names(model))  # fmt: skip
         mapping = _printed(None, _mapping_kernel(model), printer({s: n[0] for s, n in _propagation_names(model).items()}),
@@ -181,7 +181,7 @@ def _python_loads(printed: Printed, nx: int) -> list[tuple[str, str]]:
 def python_outputs(model: Model) -> list[render.Output]:
     """``generated/python/<model>_ekf.py``: scalar Python on lists (``math`` only), beside the plant's module."""
     common = _common(model)
-    printer = lambda names: _PyPrinter(names, "math")  # noqa: E731
+    printer = lambda names: _PyPrinter(names, "math")
     names = _propagation_names(model)
     propagate = _printed(None, _propagation_kernel(model), printer({s: n[0] for s, n in names.items()}), names)
     mapping = _printed(None, _mapping_kernel(model), printer({s: n[0] for s, n in names.items()}), names)
