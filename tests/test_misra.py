@@ -49,6 +49,12 @@ CONTROLLER_MODELS = ("table6_plus", "quat_x", "rigid_x_real", "quat_x_dc")
 _CONTROLLER_SUFFIXES = tuple(f"_{name}" for name in controllers.NAMES)
 
 
+def _is_estimator(path: Path) -> bool:
+    """A generated EKF's C (``quat_x_real_ekf.c``, ``_ekf_f32.c``): every one is checked, in its one
+    configuration (it has no size branch)."""
+    return path.stem.removesuffix("_f32").endswith("_ekf")
+
+
 def _controller_of(path: Path) -> str | None:
     """The model of a generated controller file (``quat_x_pid_f32.c`` -> ``quat_x``), None for a plant's."""
     stem = path.stem.removesuffix("_f32")
@@ -65,11 +71,16 @@ class Check(NamedTuple):
     pattern: str
     defines: tuple[str, ...] = ()
     controllers: tuple[str, ...] = CONTROLLER_MODELS  # whose controller files among the pattern's
+    estimators: bool = True  # the EKFs' files among the pattern's
 
     def files(self, folder: Path) -> list[Path]:
-        """The pattern's plant files, and the controller files of :attr:`controllers`."""
+        """The pattern's plant files, the controller files of :attr:`controllers`, the EKFs' if :attr:`estimators`."""
         chosen = []
         for path in sorted(folder.glob(self.pattern)):
+            if _is_estimator(path):
+                if self.estimators:
+                    chosen.append(path)
+                continue
             model = _controller_of(path)
             if model is None or model in self.controllers:
                 chosen.append(path)
@@ -81,7 +92,7 @@ class Check(NamedTuple):
 #: the Jacobians' zeros, rk4 calling f four times); the double C has no such branch. The second is
 #: about 120 s of CPU over the 12 float files.
 DEFAULT = Check(NAME, "*.c")
-SIZE = Check("misra-size", "*_f32.c", ("-D__OPTIMIZE_SIZE__",), ())  # the controllers have no size branch
+SIZE = Check("misra-size", "*_f32.c", ("-D__OPTIMIZE_SIZE__",), (), False)  # no size branch in controllers, EKFs
 
 
 def command(files: list[Path], include: Path, defines: tuple[str, ...] = ()) -> list[str]:
@@ -154,7 +165,7 @@ def _assert_only_deviations(check: Check) -> None:
     unparsed = [ln for ln in output.splitlines() if "misra" in ln and not FINDING.match(ln)]
     assert not unparsed, unparsed[:5]
     sized = "-D__OPTIMIZE_SIZE__" in check.defines
-    for path in sorted(p for p in GENERATED_C.glob("*_f32.c") if _controller_of(p) is None):
+    for path in sorted(p for p in GENERATED_C.glob("*_f32.c") if _controller_of(p) is None and not _is_estimator(p)):
         branches = _size_branches(path)
         assert branches, f"{path.name} has no size branch"
         inside = [line for f, line, _ in found if Path(f).name == path.name and any(line in b for b in branches)]
