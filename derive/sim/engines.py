@@ -57,6 +57,7 @@ def simulate(
     seed: int = 0,
     engine: str = "auto",
     recorder: Recorder | None = None,
+    estimator=None,
 ) -> Result:
     """Fly ``plant.n`` vehicles from ``x0`` for ``duration`` seconds under ``controller``.
 
@@ -80,8 +81,15 @@ def simulate(
         loop when it applies).
     recorder : where the samples go as the flight goes (:class:`derive.sim.record.Recorder`: kept
         whole, a bounded digest, a CSV file streamed); None: a new one that keeps them all.
+    estimator : a :class:`derive.sim.estimator.Estimator` the controller reads the state from, or
+        None: the true state. Only the Python loop flies one (``engine="c"`` refuses it).
     """
     arguments = {"reference": reference, "wind": wind, "sensors": sensors, "record_rate": record_rate,
                  "progress": progress, "label": label, "seed": seed, "recorder": recorder}  # fmt: skip
+    if estimator is not None:
+        if engine == "c":
+            raise ValueError("engine='c': the C loop flies no estimator; use engine='python' (or 'auto')")
+        takes(engine, plant, controller, wind, sensors)  # the engine's name checked
+        return python_loop.fly(plant, x0, controller, duration, **arguments, estimator=estimator)
     loop = c_loop if takes(engine, plant, controller, wind, sensors) else python_loop
     return loop.fly(plant, x0, controller, duration, **arguments)

@@ -36,6 +36,7 @@ from derive import casadi_backend, codegen, controllers, render
 from derive.airframes import builtin_airframe
 from derive.catalog import default_airframe
 from derive.controllers import codegen as controller_codegen
+from derive.estimator import codegen as ekf_codegen
 from derive.model import Model
 from derive.sim import events, loop_layout
 from derive.sim.errors import SimulationError
@@ -78,6 +79,8 @@ def _driver_sources(model: Model) -> dict[str, str]:
                   if not o.path.endswith("_f32.c")}  # fmt: skip
         files |= {Path(o.path).name: o.text for o in controller_codegen.python_outputs(system)
                   if o.path.endswith("_numpy.py")}  # fmt: skip
+    if ekf_codegen.has_ekf(model):  # the generated EKF, which a scenario's [estimator] flies (derive.sim.estimator)
+        files |= {Path(o.path).name: o.text for o in ekf_codegen.c_outputs(model) if not o.path.endswith("_f32.c")}
     loop_context = {**context, **loop_layout.template_context(model)}  # the closed loop in C (derive.sim.c_loop)
     loop = render.render(f"{model.name}_sim_control.c", "c/sim_control.c.j2", model.name, loop_context)
     files[f"{model.name}_sim_control.c"] = loop.text
@@ -105,6 +108,7 @@ def _fingerprint(model: Model, compiler: str) -> str:
     """
     package = Path(__file__).resolve().parents[1]
     sources = sorted(package.glob("*.py")) + sorted((package / "sim").glob("*.py")) + sorted((package / "controllers").glob("*.py"))
+    sources += sorted((package / "estimator").glob("*.py"))
     sources += sorted((render.TEMPLATES / "c").glob("*.j2")) + sorted((render.TEMPLATES / "python").glob("*.j2"))
     parts = [model.name, *(repr(getattr(model, f.name)) for f in dataclasses.fields(model))]
     parts += [p.read_text(encoding="utf-8") for p in sources] + [sp.__version__, compiler, *CFLAGS]
@@ -210,6 +214,7 @@ def _build(model: Model, compiler: str, folder: Path, shared: Path) -> None:
             (work / name).write_text(text, encoding="utf-8")
         sources = [f"{model.name}.c", f"{model.name}_sim.c", f"{model.name}_sim_control.c"]
         sources += [f"{system.prefix}.c" for system in controllers.systems(model)]
+        sources += [f"{model.name}_ekf.c"] if ekf_codegen.has_ekf(model) else []
         _compile(compiler, work, sources, work / shared.name)
         folder.mkdir(exist_ok=True)
         for built in sorted(work.iterdir(), key=lambda f: f.suffix == ".so"):  # the library last

@@ -71,8 +71,10 @@ def fly(
     label: str = "",
     seed: int = 0,
     recorder: Recorder | None = None,
+    estimator=None,
 ) -> Result:
-    """The Python loop (the module docstring) of :func:`derive.sim.engines.simulate`'s arguments."""
+    """The Python loop (the module docstring) of :func:`derive.sim.engines.simulate`'s arguments;
+    with an ``estimator`` (:class:`derive.sim.estimator.Estimator`) the controller reads its estimate."""
     start = start_flight(plant, x0, controller, duration, record_rate, wind, sensors, seed)
     recorder = start_recording(recorder, plant, start)
     model, n, dt = plant.model, plant.n, plant.dt
@@ -81,7 +83,9 @@ def fly(
         start.substeps, start.record_every, start.samples, plant.command_index, start.cutoff
     )
     y = np.zeros_like(y_true)
-    signals = _Signals(model, x, y)
+    if estimator is not None:
+        estimator.start(x, plant.params, start.samples // start.record_every + 2)
+    signals = _Signals(model, x if estimator is None else estimator.x, y)
     wind_steps = np.zeros((substeps, n, model.nu)) if wind is not None else None
 
     ended = np.full(n, np.nan)
@@ -97,6 +101,10 @@ def fly(
     for k in range(samples):
         t = k / controller.rate
         y[:] = sensors.sample(t, y_true) if sensors is not None else y_true
+        if estimator is not None:  # the period just flown with the commands held, then the readings due
+            if k:
+                estimator.predict(u)
+            estimator.update(k, y, u)
         signals.refresh()
         command = controller.update(t, signals, reference(t) if reference else {})
         np.minimum(command, high, out=held)
@@ -113,6 +121,8 @@ def fly(
             u[:, plant.wind_index] = wind_steps[0][:, plant.wind_index]  # recorded: the wind at t
         if k % record_every == 0:
             recorder.add(np.array([t]), x[None], u[None], y[None])
+            if estimator is not None:
+                estimator.record(t, x)
         t_now = (k + 1) / controller.rate
         if advance():  # a vehicle whose state stopped being finite ends there; the others fly on
             bad = ~np.all(np.isfinite(x), axis=1) & np.isnan(ended)
@@ -144,12 +154,16 @@ def fly(
     # the state the flight ended in (at the scenario's end, or just past the event that ended it)
     y[:] = sensors.sample(t_now, y_true) if sensors is not None else y_true
     recorder.add(np.array([t_now]), x[None], u[None], y[None])
+    if estimator is not None:
+        estimator.predict(u)
+        estimator.record(t_now, x)
     if bar is not None:
         bar.close()
     ended[np.isnan(ended)] = t_now
     return Result(
         model.name, *recorder.arrays(),
         model.state_names, model.input_names, model.output_names, plant.params.copy(), reason, ended,
+        estimator.estimates() if estimator is not None else None,
     )  # fmt: skip
 
 

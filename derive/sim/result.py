@@ -50,6 +50,8 @@ class Result:
         diverged state).
     ended : (n,) time (s) at which each vehicle's flight ended (the last sample time when it flew
         to the end).
+    estimates : what the EKF of a scenario's ``[estimator]`` recorded (:class:`derive.sim.estimator.Estimates`),
+        or None without one.
     """
 
     model: str
@@ -63,6 +65,7 @@ class Result:
     params: np.ndarray
     reason: str
     ended: np.ndarray
+    estimates: object = None
 
     @property
     def diverged(self) -> bool:

@@ -31,6 +31,7 @@ A scenario names everything a flight needs::
     [reference]                     # derive.sim.references.from_config
     [wind]                          # derive.sim.wind.from_config (or [[wind]] for several)
     [sensors.gyro]                  # derive.sim.sensors.from_config
+    [estimator]                     # derive.sim.estimator.from_config: the controller flies on the EKF
 
     [[failures]]                    # rotor 3 (Omega3) stops from t = 2 s on (derive.sim.events)
     rotor = 3
@@ -53,8 +54,9 @@ import numpy as np
 
 from derive import catalog
 from derive.airframes import Airframe
+from derive.estimator import ekf as ekf_math
 from derive.model import Model
-from derive.sim import controller_config, references, sensors, wind
+from derive.sim import controller_config, estimator, library, references, sensors, wind
 from derive.sim import scenario_tables as tables
 from derive.sim.engines import simulate
 from derive.sim.errors import ScenarioError
@@ -144,6 +146,16 @@ class Scenario:
         specs = _checked(self.origin, "sensors", lambda: sensors.from_config(cfg, names))
         return sensors.SensorBank(specs, names, n, self.seed, runs=runs)
 
+    def estimator(self, n: int = 1, sensors=None, backend: str = "c"):
+        """The EKF of ``n`` vehicles (``[estimator]``) reading ``sensors``, or None without the table."""
+        cfg = self.tables.get("estimator")
+        if cfg is None:
+            return None
+        config = _checked(self.origin, "estimator", lambda: estimator.from_config(cfg, self.model, self.control_rate))
+        lib = library.library(self.model)
+        return _checked(self.origin, "estimator",
+                        lambda: estimator.Estimator(self.model, config, lib, n, self.control_rate, sensors))  # fmt: skip
+
     def reference_samples(self, t: np.ndarray) -> dict[str, np.ndarray]:
         """The setpoints at the times ``t``, keyed by the signal they are for (psi_rate: the yaw-rate state)."""
         ref = self.reference()
@@ -156,11 +168,12 @@ class Scenario:
     def run(self, *, backend: str = "c", progress: bool | None = None, recorder: Recorder | None = None) -> Result:
         """Fly the scenario once; ``recorder`` says where the samples go (default: all kept in the
         :class:`Result`; see :class:`derive.sim.record.Recorder` for a CSV streamed as it flies)."""
+        bank = self.sensors()
         return simulate(
             self.plant(backend), self.x0, self.controller(), self.duration,
-            reference=self.reference(), wind=self.wind(), sensors=self.sensors(),
+            reference=self.reference(), wind=self.wind(), sensors=bank,
             record_rate=self.record_rate, progress=progress, label=self.name, seed=self.seed,
-            recorder=recorder,
+            recorder=recorder, estimator=self.estimator(sensors=bank),
         )  # fmt: skip
 
     @property
@@ -221,7 +234,7 @@ def parse_scenario(data: Mapping, origin: str, name: str, folder: Path = Path(".
     params = tables.params(origin, data, model, frame)
     plant_rate, control_rate, record_rate = tables.rates(origin, data)
     ground, wrap, limits = tables.limits(origin, data, model, frame)
-    parts = {k: data[k] for k in ("controller", "reference", "wind", "sensors") if k in data}
+    parts = {k: data[k] for k in ("controller", "reference", "wind", "sensors", "estimator") if k in data}
     if "wind" in parts and not any(name.startswith("wind_") for name in model.input_names):
         windy = [name for name, (_, chosen) in catalog.REAL_WORLD.items() if "wind" in chosen]
         raise ScenarioError(
@@ -256,7 +269,15 @@ def parse_scenario(data: Mapping, origin: str, name: str, folder: Path = Path(".
     if ignored:
         axis, why = next(iter(ignored.items()))
         raise ScenarioError(f"{origin}: reference.{axis}: not read by the controller: {why}")
-    scenario.wind(), scenario.sensors()
+    scenario.wind()
+    if "estimator" in parts:
+        _checked(origin, "estimator", lambda: estimator.from_config(parts["estimator"], model, control_rate))
+        if "sensors" not in parts:
+            raise ScenarioError(f"{origin}: [estimator] takes its noise from [sensors]; the scenario has none")
+        bank, flt = scenario.sensors(), ekf_math.ekf(model)
+        _checked(origin, "estimator", lambda: [estimator.variances(flt, g, bank) for g in parts["estimator"]["groups"]])
+    else:
+        scenario.sensors()
     plant = _checked(origin, "limits", scenario.plant)
     _checked(origin, "controller", lambda: controller.reset(plant))
     return scenario

@@ -27,7 +27,7 @@ __all__ = [
 
 TOP_LEVEL = (
     "description", "model", "options", "airframe", "duration", "seed", "overrides", "rates", "initial",
-    "limits", "controller", "reference", "wind", "sensors", "failures",
+    "limits", "controller", "reference", "wind", "sensors", "failures", "estimator",
 )  # fmt: skip
 RATES = ("plant", "control", "record")
 #: The keys of a rotor failure (``[[failures]]``).
