@@ -335,7 +335,7 @@ def _simulate(args: argparse.Namespace) -> int:
     csv_path, meta_path = out / f"{sc.name}.csv", out / f"{sc.name}.json"
     targets = [] if args.no_csv else [csv_path, meta_path]
     if not args.no_figures:
-        targets += [out / f"{sc.name}_{kind}.png" for kind in plots.kinds(sc.model.output_names)]
+        targets += [out / f"{sc.name}_{kind}.png" for kind in plots.kinds(sc.model.output_names, "estimator" in sc.tables)]
     for target in targets:
         if target.is_dir():
             raise UsageError(f"--out {args.out}: {target} exists and is a folder, not a file")
@@ -483,11 +483,24 @@ def _metadata(sc: Scenario, result: Result) -> str:
         "failures": [] if sc.failures is None else [
             {"rotor": i + 1, "time_s": float(t)} for i, t in enumerate(sc.failures) if np.isfinite(t)
         ],
+        "estimator": None if result.estimates is None else _estimator_summary(sc, result.estimates),
         "csv": f"{sc.name}.csv",
         "columns": [{"name": name, "unit": unit} for name, unit in sc.units().items()],
         "versions": versions,
     }
     return json.dumps(meta, indent=2) + "\n"
+
+
+def _estimator_summary(sc: Scenario, estimates) -> dict:
+    """The [estimator]'s consistency over the flight (vehicle 0): the mean NEES against its degrees of
+    freedom, and each group's rate, updates, gate rejections and mean NIS against its degrees of freedom."""
+    groups = sc.tables["estimator"]["groups"]
+    return {
+        "type": "ekf", "error_coordinates": list(estimates.names),
+        "nees_mean": float(np.nanmean(estimates.nees[:, 0])), "nees_dof": len(estimates.names),
+        "groups": {g: {"rate_hz": float(groups[g]), "updates": estimates.updates[g], "rejected": int(estimates.rejected[g][0]),
+                       "nis_mean": float(estimates.nis_mean[g][0]), "nis_dof": estimates.dof[g]} for g in estimates.nis},
+    }  # fmt: skip
 
 
 def _generate(args: argparse.Namespace) -> int:

@@ -37,13 +37,13 @@ from derive.model import Model
 from derive.sim.config import table_type
 from derive.wording import did_you_mean, shown
 
-__all__ = ["INITIAL", "PROCESS", "EstimatorConfig", "Estimates", "Estimator", "error", "from_config", "variances"]
+__all__ = ["INITIAL", "PROCESS", "Estimates", "Estimator", "EstimatorConfig", "error", "from_config", "variances"]
 
 _KEYS = ("type", "groups", "initial", "process")
 #: Default 1-sigma of the initial error by coordinate kind (m, rad, m/s, rad/s, rad/s, soc).
 INITIAL = {"position": 0.05, "attitude": 0.05, "velocity": 0.1, "rate": 0.05, "rotor": 5.0, "other": 0.01}
 #: Default process noise density by coordinate kind (unit/sqrt(s)): the unmodelled forces and torques.
-PROCESS = {"position": 0.01, "attitude": 0.01, "velocity": 0.5, "rate": 0.5, "rotor": 20.0, "other": 0.001}
+PROCESS = {"position": 0.01, "attitude": 0.01, "velocity": 0.1, "rate": 0.2, "rotor": 5.0, "other": 0.001}
 
 
 def _kind(name: str) -> str:
@@ -179,6 +179,7 @@ class Estimates:
     names : the error coordinates; ``state_names`` the estimate's.
     x : (K, n, nx) the estimate.
     std : (K, n, ne) each error coordinate's standard deviation, sqrt(P_ii).
+    error : (K, n, ne) the true state's error about the estimate (:func:`error`).
     nees : (K, n) the NEES of the true state's error, e^T P^-1 e.
     nis : group -> (K, n) its latest NIS (NaN before its first update).
     nis_mean : group -> (n,) the mean NIS over all its updates; ``updates`` their number; ``rejected``
@@ -191,6 +192,7 @@ class Estimates:
     t: np.ndarray
     x: np.ndarray
     std: np.ndarray
+    error: np.ndarray
     nees: np.ndarray
     nis: dict[str, np.ndarray]
     nis_mean: dict[str, np.ndarray]
@@ -219,7 +221,7 @@ class Estimator:
         fn.restype = None
         fn(*[a.ctypes.data_as(self._ptr) if isinstance(a, np.ndarray) else ctypes.c_double(a) for a in args])
 
-    def start(self, x0: np.ndarray, params: np.ndarray, record_times: int) -> None:
+    def start(self, x0: np.ndarray, params: np.ndarray) -> None:
         """The estimate at the true initial state ``x0`` (n, nx), P = diag(initial^2)."""
         self.x = np.array(x0, dtype=float)
         self.P = np.tile(np.diag(self.config.initial**2).ravel(), (self.n, 1))
@@ -258,7 +260,6 @@ class Estimator:
                 self.nis_now[group][i] = nis[0]
                 self._sum[group][i] += nis[0]
                 self._rejected[group][i] += int(nis[0] > self._gate(group))
-        return None
 
     def _gate(self, group: str) -> float:
         return self.filter.group(group).gate
@@ -273,7 +274,7 @@ class Estimator:
             except np.linalg.LinAlgError:
                 nees = np.full(self.n, np.nan)
         std = np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 0.0, None))
-        self._records.append((t, self.x.copy(), std, nees, {g: v.copy() for g, v in self.nis_now.items()}))
+        self._records.append((t, self.x.copy(), std, e, nees, {g: v.copy() for g, v in self.nis_now.items()}))
 
     def estimates(self) -> Estimates:
         t = np.array([r[0] for r in self._records])
@@ -281,7 +282,7 @@ class Estimator:
         return Estimates(
             self.filter.error_names, self.model.state_names, t, np.array([r[1] for r in self._records]),
             np.array([r[2] for r in self._records]), np.array([r[3] for r in self._records]),
-            {g: np.array([r[4][g] for r in self._records]) for g in groups},
+            np.array([r[4] for r in self._records]), {g: np.array([r[5][g] for r in self._records]) for g in groups},
             {g: self._sum[g] / max(self._count[g], 1) for g in groups}, dict(self._count),
             {g: self._rejected[g].copy() for g in groups}, {g: len(self.filter.group(g).residuals) for g in groups},
         )  # fmt: skip

@@ -61,8 +61,9 @@ from derive.sim.result import Result
 
 __all__ = ["DPI", "KINDS", "SIZES", "figures", "kinds", "unit_of"]
 
-#: The figures in the order :func:`figures` returns them (``battery`` only with ``V_batt``).
-KINDS = ("states", "trajectory", "rotors", "battery")
+#: The figures in the order :func:`figures` returns them (``battery`` only with ``V_batt``, ``estimate``
+#: only with an ``[estimator]``).
+KINDS = ("states", "trajectory", "rotors", "battery", "estimate")
 #: Dots per inch of every file; with :data:`SIZES` this fixes their pixel size.
 DPI = 100
 #: Figure size (width, height) in inches per kind: 1100 x 1200 px, and so on.
@@ -71,6 +72,7 @@ SIZES: dict[str, tuple[float, float]] = {
     "trajectory": (9.0, 8.0),
     "rotors": (11.0, 7.0),
     "battery": (11.0, 8.0),
+    "estimate": (11.0, 12.0),
 }
 #: Fixed margins (fractions of the figure): the legends sit right of the panels, the footnote below.
 #: A layout engine (constrained layout) would fit them too, at the price of a second draw per file.
@@ -79,6 +81,7 @@ _MARGINS: dict[str, dict[str, float]] = {
     "trajectory": {"left": 0.02, "right": 0.98, "bottom": 0.06, "top": 0.95},
     "rotors": {"left": 0.075, "right": 0.8, "bottom": 0.1, "top": 0.91, "hspace": 0.3},
     "battery": {"left": 0.075, "right": 0.8, "bottom": 0.09, "top": 0.92, "hspace": 0.32},
+    "estimate": {"left": 0.075, "right": 0.8, "bottom": 0.065, "top": 0.945, "hspace": 0.32},
 }
 #: Style over matplotlib's defaults. No offset on any axis: ticks read 2490, 2491, not +2.491e3.
 _RC = {
@@ -215,16 +218,61 @@ def _draw_trajectory(fig: Figure, result: Result, vehicle: int, references: Mapp
     ax.legend(loc="upper left")
 
 
+#: The estimate figure's error panels: a title, the unit and the error coordinates of each.
+_ERROR_PANELS = (
+    ("position error", "m", ("X", "Y", "Z")),
+    ("attitude error", "rad", ("phi", "theta", "psi", "rot_x", "rot_y", "rot_z")),
+    ("velocity error", "m/s", ("X_dot", "Y_dot", "Z_dot")),
+    ("rate error", "rad/s", ("p", "q", "r", "phi_dot", "theta_dot", "psi_dot")),
+)
+
+
+def _draw_estimate(fig: Figure, result: Result, vehicle: int) -> None:
+    """The EKF of an ``[estimator]``: position, true and estimated; each error group, the true state's
+    error about the estimate with the filter's 3-sigma band; the NEES with the 95 % band of chi-square."""
+    import scipy.stats
+
+    est = result.estimates
+    t = est.t
+    axes = fig.subplots(len(_ERROR_PANELS) + 2, 1, sharex=True)
+    ax = axes[0]
+    for k, name in enumerate(("X", "Y", "Z")):
+        ax.plot(result.t, result.signal(name, vehicle), color=f"C{k}", linewidth=1.2, label=f"{name} true")
+        ax.plot(t, est.x[:, vehicle, est.state_names.index(name)], color=f"C{k}", linewidth=1.0, linestyle="--",
+                label=f"{name} estimate")  # fmt: skip
+    ax.set_title("position, true and estimated", loc="left")
+    ax.set_ylabel("m")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    for ax, (title, unit, names) in zip(axes[1:-1], _ERROR_PANELS):
+        for k, name in enumerate(n for n in names if n in est.names):
+            i = est.names.index(name)
+            sigma3 = 3 * est.std[:, vehicle, i]
+            ax.fill_between(t, -sigma3, sigma3, color=f"C{k}", alpha=0.15, linewidth=0)
+            ax.plot(t, est.error[:, vehicle, i], color=f"C{k}", linewidth=1.0, label=f"{name} (band: 3 sigma)")
+        ax.set_title(f"{title}: true minus estimated", loc="left")
+        ax.set_ylabel(unit)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax = axes[-1]
+    dof = len(est.names)
+    low, high = scipy.stats.chi2.ppf([0.025, 0.975], dof)
+    ax.axhspan(low, high, color="C2", alpha=0.15, linewidth=0, label=f"95 % of chi-square({dof})")
+    ax.plot(t, est.nees[:, vehicle], color="C0", linewidth=1.0, label="NEES")
+    ax.set_yscale("log")
+    ax.set_title("normalized estimation error squared", loc="left")
+    ax.set_xlabel("t (s)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
+
+
 def _png(fig: Figure) -> bytes:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None})
     return buffer.getvalue()
 
 
-def kinds(names: Sequence[str]) -> tuple[str, ...]:
+def kinds(names: Sequence[str], estimated: bool = False) -> tuple[str, ...]:
     """The figures :func:`figures` draws of a result with the signals ``names`` (:data:`KINDS`,
-    ``battery`` only with ``V_batt``)."""
-    return tuple(kind for kind in KINDS if kind != "battery" or "V_batt" in names)
+    ``battery`` only with ``V_batt``, ``estimate`` only when ``estimated``: the flight had an estimator)."""
+    return tuple(kind for kind in KINDS if (kind != "battery" or "V_batt" in names) and (kind != "estimate" or estimated))
 
 
 def _rendered(
@@ -249,6 +297,8 @@ def _rendered(
     plans = {"states": _states(result, vehicle), "trajectory": [], "rotors": _rotors(result, vehicle)}
     if "battery" in kinds(result.names()):
         plans["battery"] = _battery(result, vehicle, _cutoff(result, vehicle, param_names))
+    if result.estimates is not None:
+        plans["estimate"] = []
     drawn = {line.name for panels in plans.values() for panel in panels for line in panel.lines}
     drawn |= {name for panels in plans.values() for panel in panels for name in panel.setpoints}
     unknown = sorted(set(refs) - drawn)
@@ -262,6 +312,8 @@ def _rendered(
             fig = _figure(kind, result, stem, vehicle)
             if kind == "trajectory":
                 _draw_trajectory(fig, result, vehicle, refs)
+            elif kind == "estimate":
+                _draw_estimate(fig, result, vehicle)
             else:
                 _draw_panels(fig, t, panels, refs)
             rendered[kind] = render(fig)

@@ -84,7 +84,7 @@ def fly(
     )
     y = np.zeros_like(y_true)
     if estimator is not None:
-        estimator.start(x, plant.params, start.samples // start.record_every + 2)
+        estimator.start(x, plant.params)
     signals = _Signals(model, x if estimator is None else estimator.x, y)
     wind_steps = np.zeros((substeps, n, model.nu)) if wind is not None else None
 
