@@ -322,7 +322,11 @@ def _count(elf: Path, functions: dict[str, str], loop: set[str], timeout: float)
     return console, qemu.returncode, calls, rest, total
 
 
-def flight_instructions(name: str, build: Path, level: str = "-O2", timeout: float = 600.0) -> dict:
+#: The model whose firmware flight on the generated EKF is counted (``make -C examples/firmware ekf-elf``).
+EKF_FLIGHT_MODELS = ("quat_x_real",)
+
+
+def flight_instructions(name: str, build: Path, level: str = "-O2", timeout: float = 600.0, estimator: bool = False) -> dict:
     """Instructions the Cortex-M4F executes per call of the generated float functions in the firmware
     example's closed loop (examples/firmware/flight.c: the 1 kHz plant under the controller at 500 Hz,
     the whole 4 s scenario), counted by QEMU (:data:`TRACE`), with the code bytes of each function and
@@ -335,26 +339,37 @@ def flight_instructions(name: str, build: Path, level: str = "-O2", timeout: flo
     (newlib's ``sinf``, ``fminf``, ...) count with them. What remains is the loop's own work (the
     references, copying the measurements, the log, the checks). The flight must meet its targets
     (exit status 0).
+
+    With ``estimator`` the flight is the one on the generated EKF (flight.c ``-DFLIGHT_EKF``: the
+    filter's prediction and IMU update every 1 kHz plant step, a motion-capture update at 50 Hz), and
+    ``<model>_ekf_f32_predict``, ``_update_imu`` and ``_update_mocap`` are counted too (the plant's
+    step and Jacobians they call count with them); ``ekf_bytes`` is the code of every EKF function.
     """
     env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
     build = Path(build).resolve()  # make runs in the example's folder (-C): a relative BUILD would land there
-    make = ["make", "--no-print-directory", "-C", str(FIRMWARE), "elf", f"MODEL={name}", f"BUILD={build}", f"OPT={level}"]
+    target, image = ("ekf-elf", "flight_ekf") if estimator else ("elf", "flight")
+    make = ["make", "--no-print-directory", "-C", str(FIRMWARE), target, f"MODEL={name}", f"BUILD={build}", f"OPT={level}"]
     result = subprocess.run(make, capture_output=True, text=True, env=env, check=False)
     if result.returncode != 0:
         raise RuntimeError(f"command failed: {' '.join(make)}\n{result.stdout}{result.stderr}")
-    elf = build / name / "flight.elf"
+    elf = build / name / f"{image}.elf"
     functions = {f"{name}_pid_f32_step": "controller step", f"{name}_f32_rk4": "plant step", f"{name}_f32_h": "sensors"}
-    loop = _defined([build / name / "flight.o", build / "obj" / "startup.o", build / "obj" / "semihosting.o"])
+    if estimator:
+        functions |= {f"{name}_ekf_f32_predict": "EKF prediction", f"{name}_ekf_f32_update_imu": "EKF IMU update",
+                      f"{name}_ekf_f32_update_mocap": "EKF motion-capture update"}  # fmt: skip
+    loop = _defined([build / name / f"{image}.o", build / "obj" / "startup.o", build / "obj" / "semihosting.o"])
     console, status, calls, rest, total = _count(elf, functions, loop, timeout)
     if status != 0:
         raise RuntimeError(f"{elf}: the flight exited with status {status}\n{console}")
     code: dict[str, int] = {}
+    ekf_bytes = 0
     for line in _run(["arm-none-eabi-nm", "-S", "-t", "d", str(elf)]).splitlines():
         parts = line.split()
         if len(parts) == 4 and parts[2] in "tT":
             owner = _owner(parts[3].split(".")[0], functions)
             if owner is not None:
                 code[owner] = code.get(owner, 0) + int(parts[1])
+            ekf_bytes += int(parts[1]) if parts[3].startswith(f"{name}_ekf_f32_") else 0
     per = {
         function: {
             "what": what, "calls": len(calls[function]), "mean": sum(calls[function]) / len(calls[function]),
@@ -364,18 +379,23 @@ def flight_instructions(name: str, build: Path, level: str = "-O2", timeout: flo
         if calls[function]
     }  # fmt: skip
     version = _run([QEMU[0], "--version"]).splitlines()[0]
-    return {"level": level, "functions": per, "loop": rest, "total": total, "text": _text_size(elf), "qemu": version}
+    return {"level": level, "functions": per, "loop": rest, "total": total, "text": _text_size(elf), "qemu": version,
+            "estimator": estimator, "ekf_bytes": ekf_bytes}  # fmt: skip
 
 
 def _flight_table(results: dict[str, dict]) -> str:
     """The counts of :func:`flight_instructions` per model, as a plain-text table."""
     rows = [("model, level, function", "calls", "instructions per call: mean", "min", "max", "code (bytes)")]
     for name, r in results.items():
-        where = f"{name}, {r['level']}, "
+        where = f"{name}{' on its EKF' if r.get('estimator') else ''}, {r['level']}, "
         for function, f in r["functions"].items():
             rows.append((where + function, f["calls"], f"{f['mean']:.1f}", f["min"], f["max"], f["bytes"]))
         rows.append((where + "the loop itself", "", r["loop"], "", "", ""))
         rows.append((where + "the whole flight (.text)", "", r["total"], "", "", r["text"]))
+        if r.get("estimator"):
+            f = r["functions"]
+            step = f[f"{name}_ekf_f32_predict"]["mean"] + f[f"{name}_ekf_f32_update_imu"]["mean"]
+            rows.append((where + "one EKF step: prediction + IMU update", "", f"{step:.1f}", "", "", r["ekf_bytes"]))
     widths = [max(len(str(row[i])) for row in rows) for i in range(len(rows[0]))]
     return "\n".join(
         " ".join(f"{cell!s:<{w}}" if i == 0 else f"{cell!s:>{w}}" for i, (cell, w) in enumerate(zip(row, widths)))
@@ -390,9 +410,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("models", nargs="*", default=list(FLIGHT_MODELS), help="default: %(default)s")
     parser.add_argument("--level", default="-O2", help="optimization level of the firmware build")
     parser.add_argument("--build", type=Path, default=ROOT / "build" / "bench" / "firmware", help="build folder")
+    parser.add_argument("--estimator", action="store_true", help="the flight on the generated EKF (flight.c -DFLIGHT_EKF)")
     args = parser.parse_args(argv)
     folder = args.build / args.level.lstrip("-")
-    results = {name: flight_instructions(name, folder, args.level) for name in args.models}
+    results = {name: flight_instructions(name, folder, args.level, estimator=args.estimator) for name in args.models}
     print(_flight_table(results))
     print(
         f"{next(iter(results.values()))['qemu']}: instructions executed, not cycles (QEMU models none); code: "

@@ -366,10 +366,13 @@ def test_sweep_blocks_load():
 
 
 def test_the_example_scenario_uses_every_table_and_top_level_key():
+    """docs/simulation.md's example, but for [estimator]: its filter models no wind, which the example
+    flies in (docs/estimation.md says why); docs/estimation.md flies the shipped estimator scenarios."""
     from derive.sim.scenario_tables import TOP_LEVEL as _TOP_LEVEL
 
     (block,) = _of_kind("scenario")
-    assert set(tomllib.loads(block.text)) == set(_TOP_LEVEL)
+    assert set(tomllib.loads(block.text)) == set(_TOP_LEVEL) - {"estimator"}
+    assert "[estimator]" in (DOCS / "estimation.md").read_text(encoding="utf-8")
 
 
 def test_no_page_block_parses_wrongly():
@@ -498,7 +501,7 @@ def _reference_tables() -> dict[str, list[list[str]]]:
 def test_scenario_reference_has_every_key_the_loader_accepts():
     """Every key of every table the scenario loader accepts, from the declarations it checks keys against."""
     from derive.controllers import gains
-    from derive.sim import controller_config, references, sensors, wind
+    from derive.sim import controller_config, estimator, references, sensors, wind
     from derive.sim.scenario_tables import FAILURE as _FAILURE
     from derive.sim.scenario_tables import LIMITS as _LIMITS
     from derive.sim.scenario_tables import RATES as _RATES
@@ -521,6 +524,7 @@ def test_scenario_reference_has_every_key_the_loader_accepts():
         "[sensors.<kind>] / kinds": tuple(sensors.KINDS),
         "[sensors.<kind>] / settings": sensors._KEYS,
         "[[failures]]": _FAILURE,
+        "[estimator]": estimator._KEYS,
     }
     tables = _reference_tables()
     missing, unknown = set(expected) - set(tables), set(tables) - set(expected)

@@ -426,3 +426,33 @@ def test_real_world_firmware_flight_follows_closed_forms(flights, model):
     error = np.abs(-log[t >= t[-1] - 0.5, 3] - ALT_END)
     print(f"{model}: altitude error over the last 0.5 s {error[0]:.1e} .. {error[-1]:.1e} m")
     assert error[-1] < ALT_TOLERANCE and (np.diff(error) < 0).all()
+
+
+def test_the_firmware_flies_on_the_generated_ekf(build):
+    """flight.c -DFLIGHT_EKF on quat_x_real (make -C examples/firmware ekf-run): the controller flies
+    on the generated float EKF, fed by the plant's h with seeded sensor noise, the IMU every 1 kHz step
+    and the motion capture at 50 Hz. The flight meets the same targets as on the state (status 0), no
+    update is gated out, the float flight follows the host's double one (same noise sequence) to
+    1 mm and 1 mrad, and the image has no heap and no software double."""
+    model = "quat_x_real"
+    env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
+    runs = {}
+    for target, image in (("ekf-run", None), ("ekf-host", "flight_ekf_host")):
+        made = subprocess.run(["make", f"-j{os.cpu_count()}", "-C", str(EXAMPLE), target, f"MODEL={model}", f"BUILD={build}"],
+                              env=env, capture_output=True, text=True, timeout=900, check=False)  # fmt: skip
+        assert made.returncode == 0, made.stdout[-2000:] + made.stderr[-2000:]
+        runs[target] = made if image is None else subprocess.run(
+            [str(build / model / image)], capture_output=True, text=True, timeout=120, check=False
+        )
+    logs = {}
+    for target, run in runs.items():
+        assert "# estimator quat_x_real_ekf" in run.stdout and "# rejected 0" in run.stdout, run.stdout[-500:]
+        logs[target], status = parse_log(run.stdout)
+        assert status == 0 and logs[target].shape == (LOG_ROWS, 7)
+    deviation = np.abs(logs["ekf-run"][:, 1:] - logs["ekf-host"][:, 1:]).max(axis=0)
+    assert deviation[:3].max() < 1e-3 and deviation[3:].max() < 1e-3, deviation
+    # the altitude step was flown on the estimate: 1 m to 1.5 m (NED: Z = -altitude)
+    assert logs["ekf-run"][0, 3] == pytest.approx(-1.0) and logs["ekf-run"][-1, 3] == pytest.approx(-1.5, abs=0.01)
+    symbols = _symbols(build / model / "flight_ekf.elf")
+    assert {f"{model}_ekf_f32_predict", f"{model}_ekf_f32_update_imu", f"{model}_ekf_f32_update_mocap"} <= symbols
+    assert _forbidden(symbols) == []

@@ -7,6 +7,8 @@
 #           firmware fails the make ("Error <status>")
 #     host  $(BUILD)/$(MODEL)/flight_host: the same loop in double precision for the host
 #     size  code size and stack use of every generated float function of every model
+#     ekf-elf, ekf-run, ekf-host  the same flight on the generated EKF (flight.c -DFLIGHT_EKF), for a
+#           model with an IMU and motion capture: MODEL=quat_x_real (or rigid_x_real, table6_x_real)
 # The top-level Makefile's firmware, firmware-run and firmware-size call elf, run and size.
 
 MODEL ?= table6_plus
@@ -50,9 +52,14 @@ ELF      := $(OUT)/flight.elf
 HOST     := $(OUT)/flight_host
 GEN_OBJS := $(patsubst $(QUADCOPTER_MODELS_DIR)%.c,$(OBJ)/%.o,$(QUADCOPTER_MODELS_F32_SOURCES))
 
-.PHONY: elf run host size
+EKF_ELF  := $(OUT)/flight_ekf.elf
+EKF_HOST := $(OUT)/flight_ekf_host
+
+.PHONY: elf run host size ekf-elf ekf-run ekf-host
 elf: $(ELF)
 host: $(HOST)
+ekf-elf: $(EKF_ELF)
+ekf-host: $(EKF_HOST)
 
 # Every model is compiled and linked, as QUADCOPTER_MODELS_F32_SOURCES says; --gc-sections keeps
 # only what the loop calls.
@@ -63,6 +70,23 @@ $(OUT)/flight.o: $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(QUADCOPTER
                  $(MAKEFILE_LIST)
 	@mkdir -p $(@D)
 	$(CROSS)gcc $(CFLAGS) $(MODEL_DEFS) $(FLIGHT_CFLAGS) -c $< -o $@
+
+$(EKF_ELF): $(OUT)/flight_ekf.o $(OBJ)/startup.o $(OBJ)/semihosting.o $(GEN_OBJS) $(HERE)mps2_an386.ld
+	$(CROSS)gcc $(LDFLAGS) -Wl,-Map=$(@:.elf=.map) $(filter %.o,$^) -lm -o $@
+
+$(OUT)/flight_ekf.o: $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(QUADCOPTER_MODELS_DIR)$(MODEL)_pid.h \
+                     $(QUADCOPTER_MODELS_DIR)$(MODEL)_ekf.h $(MAKEFILE_LIST)
+	@mkdir -p $(@D)
+	$(CROSS)gcc $(CFLAGS) $(MODEL_DEFS) -DFLIGHT_EKF $(FLIGHT_CFLAGS) -c $< -o $@
+
+$(EKF_HOST): $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).c $(QUADCOPTER_MODELS_DIR)$(MODEL)_pid.c \
+             $(QUADCOPTER_MODELS_DIR)$(MODEL)_ekf.c $(QUADCOPTER_MODELS_DIR)$(MODEL).h \
+             $(QUADCOPTER_MODELS_DIR)$(MODEL)_pid.h $(QUADCOPTER_MODELS_DIR)$(MODEL)_ekf.h $(MAKEFILE_LIST)
+	@mkdir -p $(@D)
+	$(HOST_CC) $(HOST_CFLAGS) $(MODEL_DEFS) -DFLIGHT_EKF $(FLIGHT_CFLAGS) $(filter %.c,$^) -lm -o $@
+
+ekf-run: $(EKF_ELF)
+	timeout $(QEMU_TIMEOUT) $(QEMU) $(QEMU_FLAGS) -kernel $<
 
 $(OBJ)/%.o: $(HERE)%.c $(HERE)semihosting.h $(MAKEFILE_LIST)
 	@mkdir -p $(@D)

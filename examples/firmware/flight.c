@@ -35,6 +35,14 @@
  *             add, for the ROTOR_LOG_STEPS steps from the altitude step, one line per step
  *             "# rotors t_ms Omega1..4 Omega1_cmd..4_cmd" in urad/s: the rotor states at the
  *             start of the step and the commands held over it.
+ * Estimator:  with -DFLIGHT_EKF (make ekf-run; real-world models with an IMU and motion capture)
+ *             the controller flies on the generated EKF (<model>_ekf.h) instead of the state: every
+ *             plant step the sensors read <model>_h with white noise (the MPU-6000's densities at
+ *             1 kHz, from a seeded xorshift32 generator), the filter predicts over the step with the
+ *             commands held (it knows no wind, so the flight has none) and fuses the IMU; every
+ *             MOCAP_EVERY steps the motion capture (1 mm, a quaternion component 0.5e-3). The
+ *             controller reads position, velocity and attitude from the estimate and the rates
+ *             from the noisy gyroscope. The pass criteria are the true state's, as without it.
  * Exit:       0 when the flight met its targets, otherwise a FLIGHT_* status below.
  *
  * No heap, no globals; everything lives on main's stack.
@@ -52,6 +60,11 @@
 
 #define CONTROLLER_NAME CAT(MODEL, _pid)
 #include STR(CONTROLLER_NAME.h) /* includes the plant's header, MODEL.h */
+#ifdef FLIGHT_EKF
+#include <stdint.h>
+#define ESTIMATOR_NAME CAT(MODEL, _ekf)
+#include STR(ESTIMATOR_NAME.h)
+#endif
 
 /* ---- precision: the one switch between the firmware and the host build ---- */
 
@@ -61,6 +74,8 @@ typedef double real;
 #define R(literal) literal
 #define PLANT(what) CAT(MODEL, CAT(_, what))
 #define CONTROLLER(what) CAT(MODEL, CAT(_pid_, what))
+#define EKF(what) CAT(MODEL, CAT(_ekf_, what))
+#define EKF_GATE(group) CAT(MODEL_UPPER, CAT(_EKF_GATE_, group))
 #define DEFAULT_PARAMS CAT(MODEL_UPPER, _DEFAULT_PARAMS)
 #define SQRT sqrt
 #define COS cos
@@ -73,6 +88,8 @@ typedef float real;
 #define R(literal) CAT(literal, F)
 #define PLANT(what) CAT(MODEL, CAT(_f32_, what))
 #define CONTROLLER(what) CAT(MODEL, CAT(_pid_f32_, what))
+#define EKF(what) CAT(MODEL, CAT(_ekf_f32_, what))
+#define EKF_GATE(group) CAT(MODEL_UPPER, CAT(_EKF_F32_GATE_, group))
 #define DEFAULT_PARAMS CAT(MODEL_UPPER, _DEFAULT_PARAMS_F32)
 #define SQRT sqrtf
 #define COS cosf
@@ -113,6 +130,15 @@ typedef float real;
 #endif
 #if NCMD != NROTORS
 #error "flight.c expects one command per rotor, the plant's first inputs"
+#endif
+#ifdef FLIGHT_EKF
+#define NE CAT(MODEL_UPPER, _EKF_NE)
+#define NY_IMU CAT(MODEL_UPPER, _EKF_NY_IMU)
+#define NY_MOCAP CAT(MODEL_UPPER, _EKF_NY_MOCAP)
+#define NR_MOCAP CAT(MODEL_UPPER, _EKF_NR_MOCAP)
+#if !IY(GYRO_Z) || !IY(MOCAP_Z)
+#error "FLIGHT_EKF needs a model with an IMU and motion capture (the *_real models)"
+#endif
 #endif
 #if IX(OMEGA1)
 #define ROTOR_STATES 1 /* *_real: the first NROTORS inputs are commands, Omega1..4 lag them */
@@ -161,7 +187,11 @@ typedef float real;
 #define ROLL_STEP R(0.174532925) /* rad, 10 deg */
 /* The constant wind of models with wind inputs, m/s in the world frame (NED): a breeze from the
  * south, blowing north. Plain literals, so that the log header can print them (STR). */
+#ifdef FLIGHT_EKF
+#define WIND_NORTH 0.0 /* the filter models no wind */
+#else
 #define WIND_NORTH 2.0
+#endif
 #define WIND_EAST 0.0
 #define WIND_DOWN 0.0
 #define ROTOR_LOG_STEPS 10L /* real-world models: steps logged from the altitude step on */
@@ -178,6 +208,34 @@ enum flight_status {
     FLIGHT_ATTITUDE_OFF = 4, /* the roll or yaw step was not followed, or did not settle */
     FLIGHT_ALTITUDE_OFF = 5, /* the altitude step was not followed */
 };
+
+#ifdef FLIGHT_EKF
+#define MOCAP_EVERY 20L /* plant steps per motion-capture fix: 50 Hz */
+/* The sensors' white noise, one sample's sigma: the MPU-6000's densities (0.005 deg/s/sqrt(Hz),
+ * 400 ug/sqrt(Hz)) at 1 kHz; the motion capture's as derive.sim.sensors' "assumed" preset. */
+#define GYRO_SIGMA R(0.0027596)  /* rad/s */
+#define ACCEL_SIGMA R(0.1240446) /* m/s^2 */
+#define MOCAP_POSITION_SIGMA R(0.001) /* m */
+#define MOCAP_QUATERNION_SIGMA R(0.0005) /* each component; the rotation vector's is twice it */
+
+/* xorshift32 (Marsaglia 2003): the sensors' noise, the same on the host and the target. */
+static real uniform(uint32_t *state)
+{
+    uint32_t v = *state;
+    v ^= v << 13;
+    v ^= v >> 17;
+    v ^= v << 5;
+    *state = v;
+    return (real)(v >> 8) * R(5.9604645e-08); /* [0, 1): 24 bits times 2^-24 */
+}
+
+/* A standard normal's stand-in: the sum of four uniforms, centred and scaled to variance 1. */
+static real normal(uint32_t *state)
+{
+    const real sum = uniform(state) + uniform(state) + uniform(state) + uniform(state);
+    return (sum - R(2.0)) * R(1.7320508);
+}
+#endif
 
 /* ZYX Euler angles (rad) of the state, whatever its attitude: for the log and the pass criteria. */
 struct angles {
@@ -206,7 +264,7 @@ static struct angles angles_of(const real x[NX])
  * estimate them from motion capture and the accelerometer); the gyroscope of <model>_h where the
  * model has one (real firmware closes its rate loop on the gyro), else the state's rates.
  * u: the inputs of the last step (h may read the wind). */
-static void measure(const real x[NX], const real u[NU], const real p[NP], real w[NW])
+static void measure(const real x[NX], const real u[NU], const real p[NP], real w[NW], const real gyro[3])
 {
     w[IW(X)] = x[IX(X)];
     w[IW(Y)] = x[IX(Y)];
@@ -227,10 +285,11 @@ static void measure(const real x[NX], const real u[NU], const real p[NP], real w
 #if GYRO
     real y[NY];
     PLANT(h)(x, u, p, y);
-    w[IW(GYRO_X)] = y[IY(GYRO_X)];
-    w[IW(GYRO_Y)] = y[IY(GYRO_Y)];
-    w[IW(GYRO_Z)] = y[IY(GYRO_Z)];
+    w[IW(GYRO_X)] = gyro != NULL ? gyro[0] : y[IY(GYRO_X)];
+    w[IW(GYRO_Y)] = gyro != NULL ? gyro[1] : y[IY(GYRO_Y)];
+    w[IW(GYRO_Z)] = gyro != NULL ? gyro[2] : y[IY(GYRO_Z)];
 #else
+    (void)gyro;
     (void)u;
     (void)p;
 #if IX(P)
@@ -389,6 +448,33 @@ int main(void)
     put("# rotors t_ms Omega1..4_urad/s Omega1_cmd..4_cmd_urad/s: steps after the altitude step\n");
 #endif
     put("# t_ms X_um Y_um Z_um phi_urad theta_urad psi_urad\n");
+#ifdef FLIGHT_EKF
+    put("# estimator " STR(MODEL) "_ekf: IMU every step, motion capture every 20 steps\n");
+    real x_hat[NX], P[NE * NE], x_prior[NX], P_prior[NE * NE], Q[NE * NE];
+    real r_imu[NY_IMU], r_mocap[NR_MOCAP], u_filter[NU], y[NY], nis = R(0.0);
+    real gyro[3];
+    uint32_t noise = 2463534242U;
+    long rejected = 0;
+    memcpy(x_hat, x, sizeof x_hat);
+    for (int i = 0; i < NE * NE; ++i) {
+        P[i] = R(0.0);
+        Q[i] = R(0.0);
+    }
+    for (int i = 0; i < NE; ++i) { /* 1-sigma: 5 cm, 0.05 rad, 0.1 m/s, 0.05 rad/s, 5 rad/s; Q per 1 ms step */
+        const real sigma = i < 6 ? R(0.05) : (i < 9 ? R(0.1) : (i < 12 ? R(0.05) : R(5.0)));
+        const real density = i < 6 ? R(0.01) : (i < 9 ? R(0.1) : (i < 12 ? R(0.2) : R(5.0)));
+        P[i * NE + i] = sigma * sigma;
+        Q[i * NE + i] = density * density * PLANT_DT;
+    }
+    for (int i = 0; i < NY_IMU; ++i) {
+        r_imu[i] = i < 3 ? GYRO_SIGMA * GYRO_SIGMA : ACCEL_SIGMA * ACCEL_SIGMA;
+    }
+    for (int i = 0; i < NR_MOCAP; ++i) {
+        const real sigma = i < 3 ? MOCAP_POSITION_SIGMA : R(2.0) * MOCAP_QUATERNION_SIGMA;
+        r_mocap[i] = sigma * sigma;
+    }
+    memcpy(u_filter, u, sizeof u_filter);
+#endif
     enum flight_status status = FLIGHT_OK;
     real peak_roll = R(0.0);
     for (long s = 0;; ++s) {
@@ -402,8 +488,36 @@ int main(void)
         if (s == FLIGHT_STEPS) {
             break;
         }
+#ifdef FLIGHT_EKF
+        /* the sensors at the state the last step reached, then the filter over that step */
+        PLANT(h)(x, u, p, y);
+        for (int i = 0; i < 3; ++i) {
+            y[IY(GYRO_X) + i] += GYRO_SIGMA * normal(&noise);
+            y[IY(ACCEL_X) + i] += ACCEL_SIGMA * normal(&noise);
+            gyro[i] = y[IY(GYRO_X) + i];
+        }
+        if (s > 0) {
+            EKF(predict)(x_hat, P, u_filter, p, PLANT_DT, Q, x_prior, P_prior);
+            EKF(update_imu)(x_prior, P_prior, u_filter, &y[IY(GYRO_X)], p, r_imu, x_hat, P, &nis);
+            rejected += nis > EKF_GATE(IMU) ? 1L : 0L;
+        }
+        if (s % MOCAP_EVERY == 0) {
+            real fix[NY_MOCAP];
+            for (int i = 0; i < NY_MOCAP; ++i) {
+                fix[i] = y[IY(MOCAP_X) + i] + (i < 3 ? MOCAP_POSITION_SIGMA : MOCAP_QUATERNION_SIGMA) * normal(&noise);
+            }
+            memcpy(x_prior, x_hat, sizeof x_prior);
+            memcpy(P_prior, P, sizeof P_prior);
+            EKF(update_mocap)(x_prior, P_prior, u_filter, fix, p, r_mocap, x_hat, P, &nis);
+            rejected += nis > EKF_GATE(MOCAP) ? 1L : 0L;
+        }
+#endif
         if (s % CONTROL_EVERY == 0) {
-            measure(x, u, p, w);
+#ifdef FLIGHT_EKF
+            measure(x_hat, u, p, w, gyro);
+#else
+            measure(x, u, p, w, NULL);
+#endif
             reference(s, w);
             CONTROLLER(step)(z, w, k, p, z, u); /* z_next may be z; commands: u's first NCMD */
         }
@@ -411,6 +525,9 @@ int main(void)
         if (s >= ALT_STEP_AT && s < ALT_STEP_AT + ROTOR_LOG_STEPS) {
             log_rotors(s, x, u);
         }
+#endif
+#ifdef FLIGHT_EKF
+        memcpy(u_filter, u, NROTORS * sizeof u[0]); /* the commands; the filter's wind stays 0 */
 #endif
         PLANT(rk4)(x, u, p, PLANT_DT, x); /* x_next may be x */
         const real phi = angles_of(x).phi;
@@ -426,6 +543,14 @@ int main(void)
             status = FLIGHT_ATTITUDE_OFF;
         }
     }
+#ifdef FLIGHT_EKF
+    {
+        char report[64] = "# rejected ";
+        *append_long(report + strlen(report), rejected) = '\0';
+        put(report);
+        put("\n");
+    }
+#endif
     char line[32] = "# status ";
     *append_long(line + strlen(line), (long)status) = '\0';
     put(line);
