@@ -370,9 +370,31 @@ def _flight_context(results: dict) -> dict:
         for function, f in r["functions"].items():
             rows.append((f"{name}, `{r['level']}`", f"`{function}` ({f['what']})", str(f["calls"]), f"**{f['mean']:.0f}**",
                          str(f["min"]), str(f["max"]), str(f["bytes"])))  # fmt: skip
+        if r.get("estimator"):
+            f = r["functions"]
+            step = f[f"{name.split()[0]}_ekf_f32_predict"]["mean"] + f[f"{name.split()[0]}_ekf_f32_update_imu"]["mean"]
+            rows.append((f"{name}, `{r['level']}`", "one EKF step: prediction + IMU update (target: at most 33,600)", "",
+                         f"**{step:.0f}**", "", "", f"{r['ekf_bytes']} (every EKF function)"))  # fmt: skip
         rows.append((f"{name}, `{r['level']}`", "the loop itself (references, log, checks)", "", str(r["loop"]), "", "", ""))
         rows.append((f"{name}, `{r['level']}`", "the whole flight (.text of the image)", "", str(r["total"]), "", "", str(r["text"])))
     return {"flight": rows, "flight_qemu": next(iter(flight.values()))["qemu"]}
+
+
+def _ekf_context(results: dict) -> dict:
+    """The EKF's covariance prediction (bench/ekfbench.py): ns per call of each implementation."""
+    ekf = results.get("ekf")
+    if not ekf:
+        return {"ekf": []}
+    rows = []
+    for name, m in ekf["models"].items():
+        for impl, t in m["timings"].items():
+            ops = {"ours": m["ours_ops"], "SymForce": m["symforce_ops"]}.get(impl, "")
+            bold = "**" if impl == "ours" else ""
+            rows.append((f"{name} (NE = {m['ne']})", impl, f"{bold}{t['double']:.0f}{bold}", f"{bold}{t['float']:.0f}{bold}",
+                         str(ops), f"{m['errors'][f'{impl}, double']:.1e}, {m['errors'][f'{impl}, float']:.1e}"))  # fmt: skip
+        rows.append((f"{name} (NE = {m['ne']})", "ours / SymForce", f"**{m['ratio']['double']:.2f}**",
+                     f"**{m['ratio']['float']:.2f}**", "", ""))  # fmt: skip
+    return {"ekf": rows, "ekf_numbers": {"symforce": ekf["symforce"], "level": ekf["level"]}}
 
 
 def _simulation_context(results: dict) -> dict:
@@ -592,6 +614,7 @@ def markdown(results: dict) -> str:
         "mcu_target": "`" + "` + `".join(results["mcu_target"]) + "`",
         **_real_world_context(results),
         **_flight_context(results),
+        **_ekf_context(results),
         **_simulation_context(results),
         **_sweep_context(results),
         **_step_context(results),

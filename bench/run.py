@@ -8,6 +8,7 @@ Run from the repository root (``make bench`` runs the first form, after setting 
     .venv/bin/python -m bench.run --diagnose      # what bounds each missed target, from the same results
     .venv-bench/bin/python -m bench.run symforce-gen --build B --models M ...      (run by ``all``)
     .venv-bench/bin/python -m bench.run symforce-python --build B --models M        (run by ``all``)
+    .venv-bench/bin/python -m bench.run ekf-gen --build B                            (run by ``all``)
 
 ``all``: SymForce's code is generated in .venv-bench (bench/symforce_gen.py); for every model one C
 harness is built under build/bench/ and every implementation of every benchmarked function
@@ -44,7 +45,19 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from bench import cbench, diagnose, mcu, pybench, realworld, report, simbench, sources, stepjac, sweepbench
+from bench import (
+    cbench,
+    diagnose,
+    ekfbench,
+    mcu,
+    pybench,
+    realworld,
+    report,
+    simbench,
+    sources,
+    stepjac,
+    sweepbench,
+)
 from bench.cbench import CHECK_ROWS, TABLE_ROWS
 from bench.sources import BENCHED
 from derive import casadi_backend as cb
@@ -409,8 +422,13 @@ def run_all(args: argparse.Namespace) -> dict:
     results["mcu"] = results["mcu_levels"][mcu.LEVELS[0]]
     results["mcu_target"] = list(mcu.TARGET)
     print("bench: Cortex-M4F sizes done", flush=True)
+    _bench_python("ekf-gen", args, list(ekfbench.MODELS))
+    results["ekf"] = ekfbench.benchmark(build / "ekf" / "symforce" / "manifest.json", build, args.real_repeats)
+    print("bench: the EKF's covariance prediction timed", flush=True)
     if shutil.which(mcu.QEMU[0]):
         results["mcu_flight"] = {name: mcu.flight_instructions(name, build / "firmware" / "O2") for name in mcu.FLIGHT_MODELS}
+        results["mcu_flight"] |= {f"{name} on its EKF": mcu.flight_instructions(name, build / "firmware" / "O2", estimator=True)
+                                  for name in mcu.EKF_FLIGHT_MODELS}  # fmt: skip
         print("bench: Cortex-M4F firmware loop counted in QEMU", flush=True)
     section = time.perf_counter()
     results["real_world"] = {
@@ -427,7 +445,7 @@ def run_all(args: argparse.Namespace) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__.splitlines()[0])
-    commands = ("all", "report", "symforce-gen", "symforce-python")
+    commands = ("all", "report", "symforce-gen", "symforce-python", "ekf-gen")
     parser.add_argument(
         "command", nargs="?", default="all", choices=commands, help="what to run (default: all)"
     )
@@ -475,6 +493,9 @@ def main(argv: list[str] | None = None) -> int:
         from bench import symforce_gen  # SymForce is importable in .venv-bench only
 
         symforce_gen.main(args.build / "symforce", args.models)
+        return 0
+    if args.command == "ekf-gen":
+        ekfbench.generate(args.build / "ekf" / "symforce", tuple(args.models))  # SymForce: in .venv-bench only
         return 0
     if args.command == "symforce-python":
         name = args.models[0]

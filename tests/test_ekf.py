@@ -258,7 +258,8 @@ def _minus(flt, x, x_hat):
 def test_the_structured_covariance_propagation_equals_dense_numpy(c_filters, name):
     """P+ = A_e P A_e^T + Q at random points, A_e = T(x+) A_d E(x) with the LQR's numpy maps
     (derive.analysis.error_state) and A_d the plant's rk4_jacobians: the structured and the dense
-    propagation, Python and C (double to 1e-12, float to 1e-5 of the terms' magnitude |A_e||P||A_e|^T + |Q|)."""
+    propagation, Python and C (double to 1e-12, float to 1e-5 of the terms' magnitude: |A_e||P||A_e|^T + |Q|,
+    in C with |A_e| taken as |T||A_d||E|, the magnitude of the error maps' products C computes A_e by)."""
     model, p, x0, u0 = _hover(name)
     plant, pyekf = _python(name)
     flt = ekf_math.ekf(model)
@@ -282,10 +283,12 @@ def test_the_structured_covariance_propagation_equals_dense_numpy(c_filters, nam
             rounded = [np.asarray(v, dtype) for v in (x, x_next, A_d.ravel(), P.ravel(), Q.ravel())]
             # the reference at the inputs as the float C sees them
             xr, xnr, Adr, Pr, Qr = (v.astype(float) for v in rounded)
-            Ar = error_state(model, xnr).T @ Adr.reshape(A_d.shape) @ error_state(model, xr).E
+            Er, Tr = error_state(model, xr).E, error_state(model, xnr).T
+            Ar = Tr @ Adr.reshape(A_d.shape) @ Er
             Pr, Qr = Pr.reshape(P.shape), Qr.reshape(Q.shape)
             want = Ar @ Pr @ Ar.T + Qr
-            scale = np.abs(Ar) @ np.abs(Pr) @ np.abs(Ar).T + np.abs(Qr)
+            terms = np.abs(Tr) @ np.abs(Adr.reshape(A_d.shape)) @ np.abs(Er)  # the error maps' products too
+            scale = terms @ np.abs(Pr) @ terms.T + np.abs(Qr)
             for dense in (False, True):
                 got = c.propagate(*rounded, dense=dense).reshape(P.shape)
                 assert_close(got, want, scale, tol=tol, label=f"C {precision}{' dense' if dense else ''}")
