@@ -71,6 +71,9 @@ SLOW = (
     "test_sweep_runner.py::test_the_table_is_the_same", "test_sweep_runner.py::test_an_interrupted_sweep",
     "test_sweep_runner.py::test_a_worker_killed", "test_sweep_runner.py::test_a_cluster_of_dask",
     "test_tune.py::test_tuning_",  # a tuning on a LocalCluster: a minute or two
+    # the EKF's 200 consistency flights (a minute), its clang and Cortex-M builds
+    "test_ekf.py::test_the_filter_is_consistent", "test_ekf.py::test_a_filter_told",
+    "test_ekf.py::test_every_generated_ekf_compiles_warning_free_under_strict_flags[clang", "test_ekf.py::test_the_float_ekf_cross",
 )  # fmt: skip
 
 

@@ -27,7 +27,7 @@ from derive.analysis.linear import error_state
 from derive.analysis.trim import hover_point
 from derive.estimator import ekf as ekf_math
 from derive.reference import assert_close
-from tests.conftest import GENERATED_C, GENERATED_PY, build_c_library, nominal
+from conftest import GENERATED_C, GENERATED_PY, build_c_library, nominal
 
 EULER, QUAT = "rigid_x_real", "quat_x_real"
 DT = 0.01
@@ -429,3 +429,40 @@ def test_a_filter_told_a_hundredth_of_the_measurement_noise_fails_the_test(consi
     nees, nis, ne, m = consistency[0.01]
     assert _inside(nees, ne) < 0.9 and _inside(nis, m) < 0.9
     assert nis.mean() > 10 * m
+
+
+EKF_SOURCES = sorted(GENERATED_C.glob("*_ekf*.c"))
+
+
+@pytest.mark.parametrize("compiler", ["gcc", "clang"])
+def test_every_generated_ekf_compiles_warning_free_under_strict_flags(tmp_path, compiler):
+    from conftest import STRICT, compile_objects, require_tool
+
+    cc = require_tool(compiler, compiler)
+    assert len(EKF_SOURCES) == 8  # four models with sensor outputs, double and float
+    compile_objects(cc, [*STRICT, "-O2", f"-I{GENERATED_C}"], EKF_SOURCES, tmp_path)
+
+
+def test_the_float_ekf_cross_compiles_for_cortex_m4f_without_double_heap_or_state(tmp_path):
+    """The float EKF on the Cortex-M4F: no software double, no heap, no data or bss; it needs only
+    single-precision libm and its plant's functions."""
+    import subprocess
+
+    from conftest import STRICT, compile_objects, require_tool
+
+    cc = require_tool("arm-none-eabi-gcc", "gcc-arm-none-eabi")
+    nm = require_tool("arm-none-eabi-nm", "binutils-arm-none-eabi")
+    flags = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", *STRICT, "-O2", f"-I{GENERATED_C}"]
+    sources = [s for s in EKF_SOURCES if s.stem.endswith("_f32")]
+    for src, obj in zip(sources, compile_objects(cc, flags, sources, tmp_path), strict=True):
+        out = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout
+        undefined = {line.split()[-1] for line in out.splitlines() if line.strip()}
+        plant = src.stem.removesuffix("_ekf_f32")
+        assert undefined <= {"sinf", "cosf", "sqrtf", "atan2f", "fabsf", "memset", f"{plant}_f32_rk4_and_jacobians"}, (
+            f"{src.name}: {sorted(undefined)}"
+        )
+        size = subprocess.run(["arm-none-eabi-size", str(obj)], capture_output=True, text=True, check=True).stdout
+        text, data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
+        assert data == 0 and bss == 0 and text > 0
+        code = src.read_text(encoding="utf-8")
+        assert "malloc" not in code and "static double" not in code and "static float" not in code

@@ -21,7 +21,7 @@ from derive.sim import estimator
 from derive.sim.engines import simulate
 from derive.sim.result import euler_from_quaternion
 from derive.sim.scenario import ScenarioError, load_scenario
-from tests.conftest import GENERATED_PY
+from conftest import GENERATED_PY
 
 SCENARIOS = ("estimator_hover", "estimator_steps")
 
