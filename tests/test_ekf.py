@@ -466,3 +466,35 @@ def test_the_float_ekf_cross_compiles_for_cortex_m4f_without_double_heap_or_stat
         assert data == 0 and bss == 0 and text > 0
         code = src.read_text(encoding="utf-8")
         assert "malloc" not in code and "static double" not in code and "static float" not in code
+
+
+@pytest.mark.parametrize("name", [EULER, QUAT])
+def test_an_outlier_is_gated_out_and_the_nis_says_by_how_much(c_filters, name):
+    """A motion-capture fix 1 m off (NIS about 1e6 against a gate of chi2(0.999, 6) = 22.46): the
+    update is rejected, x and P come back bit for bit, and the NIS is the batched nu^T S^-1 nu; a fix
+    at the estimate passes. Python and C (gates on) alike; the gate is the chi-square quantile."""
+    model, p, x0, u0 = _hover(name)
+    plant, pyekf = _python(name)
+    flt = ekf_math.ekf(model)
+    group = flt.group("mocap")
+    assert group.gate == pytest.approx(scipy.stats.chi2.ppf(0.999, 6), rel=1e-12) == pyekf.GATE["mocap"]
+    c = c_filters[name][0]
+    P = np.diag(_noise_scales(model) ** 2)
+    R = np.full(6, 1e-4)
+    rows = [model.output_names.index(n) for n in group.outputs]
+    y = np.array(plant.h(list(x0), list(u0), list(p)))[rows]
+    for offset, accepted in ((0.0, True), (1.0, False)):
+        fix = y.copy()
+        fix[0] += offset
+        # nu^T S^-1 nu with S = H P H^T + R: the position rows of H pick X, Y, Z; offset only in X
+        expected = offset**2 / (P[0, 0] + R[0])
+        for label, (xo, Po, nis) in (
+            ("python", pyekf.ekf_update_mocap(list(x0), list(P.ravel()), list(u0), list(fix), list(p), list(R))),
+            ("c", c.update("mocap", x0, P.ravel(), u0, fix, p, R)),
+        ):
+            assert nis == pytest.approx(expected, rel=1e-9, abs=1e-12), label
+            assert (nis <= group.gate) == accepted
+            if accepted:
+                assert np.array(Po)[0] < P[0, 0]  # the fix was fused
+            else:
+                assert np.array_equal(np.asarray(xo), x0) and np.array_equal(np.asarray(Po), P.ravel()), label
