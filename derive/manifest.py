@@ -54,7 +54,7 @@ def outputs_for(models: list[Model], airframe: Airframe | None = None, jobs: int
 def _units(models: list[Model]) -> list[str]:
     """The C units the build fragments list: each model, then each of its controllers, then the EKFs."""
     return ([m.name for m in models] + [s.prefix for m in models for s in controllers.systems(m)]
-            + [f"{m.name}_ekf" for m in models if ekf_codegen.has_ekf(m)])  # fmt: skip
+            + [f"{m.name}_ekf{'_bias' * b}" for m in models for b in ekf_codegen.variants(m)])  # fmt: skip
 
 
 def _model_outputs(model: Model, frame: Airframe) -> list[Output]:
@@ -63,8 +63,8 @@ def _model_outputs(model: Model, frame: Airframe) -> list[Output]:
     outputs = codegen.c_outputs(model, frame) + codegen.python_outputs(model, frame)
     for system in controllers.systems(model):
         outputs += controller_codegen.c_outputs(system, f"{model.name}.h") + controller_codegen.python_outputs(system)
-    if ekf_codegen.has_ekf(model):
-        outputs += ekf_codegen.c_outputs(model) + ekf_codegen.python_outputs(model)
+    for biases in ekf_codegen.variants(model):  # the EKF, and the one estimating the sensor biases
+        outputs += ekf_codegen.c_outputs(model, biases) + ekf_codegen.python_outputs(model, biases)
     return outputs
 
 

@@ -20,6 +20,7 @@ import sys
 
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.stats
 
 from derive import catalog
@@ -33,27 +34,27 @@ EULER, QUAT = "rigid_x_real", "quat_x_real"
 DT = 0.01
 
 
-def _python(name: str):
+def _python(name: str, biases: bool = False):
     """The plant's and the EKF's generated modules (the EKF imports the plant by its name)."""
     if str(GENERATED_PY) not in sys.path:
         sys.path.insert(0, str(GENERATED_PY))
-    return importlib.import_module(name), importlib.import_module(f"{name}_ekf")
+    return importlib.import_module(name), importlib.import_module(f"{name}_ekf{'_bias' * biases}")
 
 
 class CFilter:
     """One model's generated double C EKF, through ctypes."""
 
-    def __init__(self, lib, name: str, suffix: str = "", dtype=np.float64):
+    def __init__(self, lib, name: str, suffix: str = "", dtype=np.float64, biases: bool = False):
         self.lib, self.name, self.suffix, self.dtype = lib, name, suffix, dtype
         self.ctype = ctypes.c_float if dtype == np.float32 else ctypes.c_double
-        model = catalog.build(name)
-        self.nx, self.ne = model.nx, ekf_math.ekf(model).ne
+        flt = ekf_math.ekf(catalog.build(name), biases)
+        self.prefix, self.nx, self.ne = flt.prefix, flt.nx, flt.ne
 
     def _array(self, v):
         return np.ascontiguousarray(v, dtype=self.dtype)
 
     def _call(self, function, *args):
-        fn = getattr(self.lib, f"{self.name}_ekf{self.suffix}_{function}")  # rigid_x_real_ekf_f32_predict
+        fn = getattr(self.lib, f"{self.prefix}{self.suffix}_{function}")  # rigid_x_real_ekf_f32_predict
         fn.restype = None
         fn(*[a.ctypes.data_as(ctypes.POINTER(self.ctype)) if isinstance(a, np.ndarray) else self.ctype(a) for a in args])
 
@@ -74,13 +75,16 @@ class CFilter:
 
 
 def _gates_off(name: str) -> tuple[str, ...]:
-    flt = ekf_math.ekf(catalog.build(name))
-    prefix = flt.prefix.upper()
-    return tuple(f"-D{prefix}{s}_GATE_{g.name.upper()}={v}" for g in flt.groups for s, v in (("", "HUGE_VAL"), ("_F32", "HUGE_VALF")))
+    out = ()
+    for biases in (False, True):
+        flt = ekf_math.ekf(catalog.build(name), biases)
+        prefix = flt.prefix.upper()
+        out += tuple(f"-D{prefix}{s}_GATE_{g.name.upper()}={v}" for g in flt.groups for s, v in (("", "HUGE_VAL"), ("_F32", "HUGE_VALF")))
+    return out
 
 
 def _sources(suffix: str = "") -> list:
-    return [GENERATED_C / f"{n}{part}{suffix}.c" for n in (EULER, QUAT) for part in ("", "_ekf")]
+    return [GENERATED_C / f"{n}{part}{suffix}.c" for n in (EULER, QUAT) for part in ("", "_ekf", "_ekf_bias")]
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +101,7 @@ def c_filters(tmp_path_factory):
     for name in (EULER, QUAT):
         out[name] = (CFilter(gated.lib, name), CFilter(ungated.lib, name))
         out[name, "float"] = CFilter(single.lib, name, "_f32", np.float32)
+        out[name, "bias"] = (CFilter(gated.lib, name, biases=True), CFilter(ungated.lib, name, biases=True))
     return out
 
 
@@ -141,46 +146,68 @@ def _variance(name: str) -> float:
     return 1e-4
 
 
-def test_the_euler_models_ekf_equals_filterpys_step_for_step(c_filters):
+@pytest.mark.parametrize("biases", [False, True], ids=["ekf", "ekf_bias"])
+def test_the_euler_models_ekf_equals_filterpys_step_for_step(c_filters, biases):
     """rigid_x_real without gating: 100 steps of prediction and every group's update at its own rate,
     the generated Python and C against filterpy's ExtendedKalmanFilter with F = the plant's
-    rk4_jacobians, H = its output_jacobians' rows, Hx = its h's rows and the angle residuals wrapped."""
+    rk4_jacobians, H = its output_jacobians' rows, Hx = its h's rows and the angle residuals wrapped.
+    With ``biases`` (``rigid_x_real_ekf_bias``) the state carries the six sensor biases, random walks
+    (F's identity block) that enter h as its bias parameters do (H's identity on their outputs)."""
     from filterpy.kalman import ExtendedKalmanFilter
 
     model, p, x0, u0 = _hover(EULER)
-    plant, pyekf = _python(EULER)
-    c = c_filters[EULER][1]
+    plant, pyekf = _python(EULER, biases)
+    c = c_filters[EULER, "bias"][1] if biases else c_filters[EULER][1]
+    flt = ekf_math.ekf(model, biases)
+    columns = [model.param_names.index(b) for b in flt.biases]
     rng = np.random.default_rng(7)
-    ne = pyekf.NE
-    assert ne == model.nx
-    Q = np.diag((_noise_scales(model) * 0.05) ** 2)
-    P0 = _random_covariance(rng, _noise_scales(model))
+    ne, nx = pyekf.NE, model.nx
+    assert ne == flt.nx == nx + len(columns)
+    scales = np.concatenate([_noise_scales(model), [0.01] * 3 + [0.1] * 3][: 2 if biases else 1])
+    Q = np.diag((scales * 0.05) ** 2)
+    P0 = _random_covariance(rng, scales)
+    x0 = np.concatenate([x0, p[columns]])
     reference = ExtendedKalmanFilter(ne, 6)
     reference.x, reference.P, reference.Q = x0.reshape(-1, 1).copy(), P0.copy(), Q
     u = u0 + np.concatenate([rng.normal(0, 5.0, 4), [0.5, -0.3, 0.1]])  # rotor speeds off hover, some wind
 
+    def params(s):
+        """p with the biases of the filter state s in place of the parameters'."""
+        out = np.array(p, dtype=float)
+        out[columns] = np.ravel(s)[nx:]
+        return list(out)
+
+    def step(s):
+        return np.concatenate([plant.rk4(list(np.ravel(s)[:nx]), list(u), list(p), DT), np.ravel(s)[nx:]])
+
     def predict_x(_u=0):
-        reference.x = np.array(plant.rk4(list(reference.x.ravel()), list(u), list(p), DT)).reshape(-1, 1)
+        reference.x = step(reference.x).reshape(-1, 1)
+
+    def jacobian(s, rows):
+        C = np.array(plant.output_jacobians(list(np.ravel(s)[:nx]), list(u), params(s))[0])[rows]
+        bias = np.array([[1.0 if model.output_names[r] == b.replace("_bias", "") else 0.0 for b in flt.biases] for r in rows])
+        return np.hstack([C, bias.reshape(len(rows), len(columns))])
 
     reference.predict_x = predict_x
     truth = x0 + rng.multivariate_normal(np.zeros(ne), P0)
     ours = {"python": (list(x0), list(P0.ravel())), "c": (x0.copy(), P0.ravel().copy())}
     rates = {"imu": 1, "position": 5, "mocap": 10, "rpm": 2}
     updates = 0
-    for step in range(100):
-        truth = np.array(plant.rk4(list(truth), list(u), list(p), DT)) + rng.multivariate_normal(np.zeros(ne), Q)
-        reference.F = np.array(plant.rk4_jacobians(list(reference.x.ravel()), list(u), list(p), DT)[0])
+    for _step in range(100):
+        truth = step(truth) + rng.multivariate_normal(np.zeros(ne), Q)
+        A_d = np.array(plant.rk4_jacobians(list(reference.x.ravel()[:nx]), list(u), list(p), DT)[0])
+        reference.F = scipy.linalg.block_diag(A_d, np.eye(len(columns)))
         reference.predict()
         x, P = ours["python"]
         ours["python"] = pyekf.ekf_predict(x, P, list(u), list(p), DT, list(Q.ravel()))
         ours["c"] = c.predict(*ours["c"], u, p, DT, Q.ravel())
         for group, every in rates.items():
-            if step % every:
+            if _step % every:
                 continue
             outputs = pyekf.EKF_GROUPS[group]
             rows = [model.output_names.index(n) for n in outputs]
             R = np.array([_variance(n) for n in outputs])
-            y = np.array(plant.h(list(truth), list(u), list(p)))[rows] + rng.normal(0, np.sqrt(R))
+            y = np.array(plant.h(list(truth[:nx]), list(u), params(truth)))[rows] + rng.normal(0, np.sqrt(R))
             angles = [i for i, n in enumerate(outputs) if n.endswith(("phi", "theta", "psi"))]
 
             def residual(z, hx, angles=angles):
@@ -189,9 +216,8 @@ def test_the_euler_models_ekf_equals_filterpys_step_for_step(c_filters):
                 return d
 
             reference.update(
-                y.reshape(-1, 1),
-                lambda s, rows=rows: np.array(plant.output_jacobians(list(s.ravel()), list(u), list(p))[0])[rows],
-                lambda s, rows=rows: np.array(plant.h(list(s.ravel()), list(u), list(p)))[rows].reshape(-1, 1),
+                y.reshape(-1, 1), lambda s, rows=rows: jacobian(s, rows),
+                lambda s, rows=rows: np.array(plant.h(list(s.ravel()[:nx]), list(u), params(s)))[rows].reshape(-1, 1),
                 R=np.diag(R), residual=residual,
             )  # fmt: skip
             x, P = ours["python"]
@@ -199,7 +225,7 @@ def test_the_euler_models_ekf_equals_filterpys_step_for_step(c_filters):
             *ours["c"], _ = c.update(group, *ours["c"], u, y, p, R)
             updates += 1
         for target, (x, P) in ours.items():
-            _close(x, P, reference.x.ravel(), reference.P, f"{target}, step {step}")
+            _close(x, P, reference.x.ravel(), reference.P, f"{target}, step {_step}")
     assert updates == 100 + 20 + 10 + 50
     # the filter is doing its work: the truth lies within a few sigma of the estimate at the end
     error = truth - reference.x.ravel()
@@ -439,7 +465,7 @@ def test_every_generated_ekf_compiles_warning_free_under_strict_flags(tmp_path, 
     from conftest import STRICT, compile_objects, require_tool
 
     cc = require_tool(compiler, compiler)
-    assert len(EKF_SOURCES) == 8  # four models with sensor outputs, double and float
+    assert len(EKF_SOURCES) == 16  # four models with sensor outputs, each with and without bias states, double and float
     compile_objects(cc, [*STRICT, "-O2", f"-I{GENERATED_C}"], EKF_SOURCES, tmp_path)
 
 
@@ -457,7 +483,7 @@ def test_the_float_ekf_cross_compiles_for_cortex_m4f_without_double_heap_or_stat
     for src, obj in zip(sources, compile_objects(cc, flags, sources, tmp_path), strict=True):
         out = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout
         undefined = {line.split()[-1] for line in out.splitlines() if line.strip()}
-        plant = src.stem.removesuffix("_ekf_f32")
+        plant = src.stem.removesuffix("_f32").removesuffix("_bias").removesuffix("_ekf")
         assert undefined <= {"sinf", "cosf", "sqrtf", "atan2f", "fabsf", "memset", f"{plant}_f32_rk4_and_jacobians"}, (
             f"{src.name}: {sorted(undefined)}"
         )

@@ -49,10 +49,20 @@ CONTROLLER_MODELS = ("table6_plus", "quat_x", "rigid_x_real", "quat_x_dc")
 _CONTROLLER_SUFFIXES = tuple(f"_{name}" for name in controllers.NAMES)
 
 
+#: The models whose generated EKF C (``<model>_ekf.c``, ``_ekf_bias.c``, their ``_f32.c``) is checked,
+#: in its one configuration (it has no size branch): one Euler-angle model, one with a quaternion
+#: (its error state), from one template. Every EKF file adds 10 to 20 s of CPU.
+ESTIMATOR_MODELS = ("rigid_x_real", "quat_x_real")
+
+
+def _estimator_of(path: Path) -> str | None:
+    """The model of a generated EKF file (``quat_x_real_ekf_bias_f32.c`` -> ``quat_x_real``), else None."""
+    stem = path.stem.removesuffix("_f32").removesuffix("_bias")
+    return stem.removesuffix("_ekf") if stem.endswith("_ekf") else None
+
+
 def _is_estimator(path: Path) -> bool:
-    """A generated EKF's C (``quat_x_real_ekf.c``, ``_ekf_f32.c``): every one is checked, in its one
-    configuration (it has no size branch)."""
-    return path.stem.removesuffix("_f32").endswith("_ekf")
+    return _estimator_of(path) is not None
 
 
 def _controller_of(path: Path) -> str | None:
@@ -78,7 +88,7 @@ class Check(NamedTuple):
         chosen = []
         for path in sorted(folder.glob(self.pattern)):
             if _is_estimator(path):
-                if self.estimators:
+                if self.estimators and _estimator_of(path) in ESTIMATOR_MODELS:
                     chosen.append(path)
                 continue
             model = _controller_of(path)

@@ -180,3 +180,32 @@ def test_simulate_writes_the_estimate_figure_and_the_filters_consistency(tmp_pat
     assert np.isfinite(block["nees_mean"]) and np.isfinite(block["groups"]["imu"]["nis_mean"])
     assert (tmp_path / "out" / "short_estimate.png").stat().st_size > 10_000
     assert "short_estimate.png" in capsys.readouterr().out
+
+
+def test_with_biased_sensors_the_bias_filter_flies_and_finds_the_biases():
+    """estimator_steps with a constant gyroscope bias (0.02, -0.015, 0.01 rad/s) and accelerometer
+    bias (0.3, -0.2, 0.1 m/s^2) the filter does not know: the plain filter's residuals outgrow its gates
+    and it loses the vehicle; with ``biases = true`` (quat_x_real_ekf_bias) the flight tracks within
+    1.5 x the true-state flight, no update is gated out, and the estimated accelerometer biases are the
+    true ones to 0.02 m/s^2, the gyroscope's to 0.005 rad/s."""
+    from derive.sim.scenario import parse_scenario, read_toml, scenario_path
+
+    data = read_toml(scenario_path("estimator_steps"), "estimator_steps.toml")
+    gyro, accel = [0.02, -0.015, 0.01], [0.3, -0.2, 0.1]
+    data["sensors"]["gyro"]["initial_bias"], data["sensors"]["accel"]["initial_bias"] = gyro, accel
+    flights = {}
+    for biases in (False, True):
+        sc = parse_scenario({**data, "estimator": {**data["estimator"], "biases": biases}}, "biased.toml", "biased")
+        flights[biases] = (sc, sc.run(progress=False))
+    sc, plain = flights[False]
+    true = _without_estimator(sc).run(progress=False)
+    pos_true, att_true = _rms(true, sc)
+    assert _rms(plain, sc)[0] > 3 * pos_true and plain.estimates.rejected["mocap"][0] > 0
+    sc, biased = flights[True]
+    pos, att = _rms(biased, sc)
+    assert pos <= 1.5 * pos_true and att <= 1.5 * att_true, (pos, pos_true, att, att_true)
+    E = biased.estimates
+    assert E.names[-6:] == ("gyro_bias_x", "gyro_bias_y", "gyro_bias_z", "accel_bias_x", "accel_bias_y", "accel_bias_z")
+    assert all(E.rejected[g][0] == 0 for g in E.rejected)
+    np.testing.assert_allclose(E.x[-1, 0, -3:], accel, atol=0.02)
+    np.testing.assert_allclose(E.x[-1, 0, -6:-3], gyro, atol=0.005)

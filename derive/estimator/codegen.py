@@ -30,23 +30,30 @@ from derive.printing import (
     print_c_number,
 )
 
-__all__ = ["c_outputs", "has_ekf", "python_outputs"]
+__all__ = ["c_outputs", "has_ekf", "python_outputs", "variants"]
 
 
-def has_ekf(model: Model) -> bool:
-    """Whether ``model`` gets an EKF: it has outputs of a sensor group."""
+def has_ekf(model: Model, biases: bool = False) -> bool:
+    """Whether ``model`` gets an EKF (it has outputs of a sensor group), and with ``biases`` one that
+    estimates the sensors' biases too (it has their parameters)."""
     try:
-        ekf(model)
+        ekf(model, biases)
     except ValueError:
         return False
     return True
 
 
-def _propagation_names(model: Model) -> dict[sp.Symbol, tuple[str, str, int]]:
-    flt, prop = ekf(model), propagation(model)
+def variants(model: Model) -> tuple[bool, ...]:
+    """The EKFs ``make derive`` writes for ``model``: (False,) the filter, then (True,) the one that
+    estimates the sensor biases where the model has them; () for a model without sensor outputs."""
+    return tuple(b for b in (False, True) if has_ekf(model, b))
+
+
+def _propagation_names(model: Model, biases: bool) -> dict[sp.Symbol, tuple[str, str, int]]:
+    flt, prop = ekf(model, biases), propagation(model, biases)
     nx, ne = model.nx, flt.ne
     names: dict[sp.Symbol, tuple[str, str, int]] = {}
-    for i, n in enumerate(model.state_names):
+    for i, n in enumerate(flt.state_names):
         names[prop.x[i]] = (f"x_{n}", "x", i)
         names[prop.x_next[i]] = (f"x_next_{n}", "x_next", i)
     for i in range(nx):
@@ -60,10 +67,10 @@ def _propagation_names(model: Model) -> dict[sp.Symbol, tuple[str, str, int]]:
 
 
 @cache
-def _propagation_kernel(model: Model) -> Kernel:
+def _propagation_kernel(model: Model, biases: bool) -> Kernel:
     """``P_out`` from the structured propagation: A_e's mapped entries, M's products, the upper
     triangle (off the diagonal in temporaries ``n_i_j``, each stored twice)."""
-    flt, prop = ekf(model), propagation(model)
+    flt, prop = ekf(model, biases), propagation(model, biases)
     ne = flt.ne
     temps = list(prop.mapped) + list(prop.products)
     value: dict[tuple[int, int], sp.Expr] = {}
@@ -79,31 +86,32 @@ def _propagation_kernel(model: Model) -> Kernel:
 
 
 @cache
-def _mapping_kernel(model: Model) -> Kernel:
+def _mapping_kernel(model: Model, biases: bool) -> Kernel:
     """A_e in full (the dense propagation's first step)."""
-    flt, prop = ekf(model), propagation(model)
+    flt, prop = ekf(model, biases), propagation(model, biases)
     ne = flt.ne
     outputs = tuple(("A_e", i * ne + j, prop.entries[i, j]) for i in range(ne) for j in range(ne))
     return Kernel(f"{flt.prefix}_mapping", tuple(prop.mapped), outputs, _count_ops([e for _, e in prop.mapped]))
 
 
-def _measurement_kernel(model: Model, group: str) -> Kernel:
-    meas = measurement(model, group)
+def _measurement_kernel(model: Model, group: str, biases: bool) -> Kernel:
+    meas = measurement(model, group, biases)
     nonzero = [meas.H[i, j] for i, cols in enumerate(meas.pattern) for j in cols]
-    return _kernel(model, f"{model.name}_ekf_update_{group}",
+    return _kernel(model, f"{ekf(model, biases).prefix}_update_{group}",
                    (("nu", sp.ImmutableMatrix(meas.nu)), ("H", sp.ImmutableMatrix(nonzero))))  # fmt: skip
 
 
-def _measurement_names(model: Model, group: str) -> dict[sp.Symbol, tuple[str, str, int]]:
-    meas = measurement(model, group)
+def _measurement_names(model: Model, group: str, biases: bool) -> dict[sp.Symbol, tuple[str, str, int]]:
+    meas, flt = measurement(model, group, biases), ekf(model, biases)
     names = {s: n for s, n in local_names(model).items() if n[1] in ("x", "u", "p")}
+    names |= {s: (f"x_{n}", "x", model.nx + k) for k, (s, n) in enumerate(zip(flt.bias_symbols(), flt.biases, strict=True))}
     names |= {s: (str(s), "y", k) for k, s in enumerate(meas.y)}
     return names
 
 
-def _rows(model: Model, group: str) -> list[dict]:
+def _rows(model: Model, group: str, biases: bool) -> list[dict]:
     """Per residual entry: its name, and (H index, error coordinate) of each non-zero of its row."""
-    meas = measurement(model, group)
+    meas = measurement(model, group, biases)
     out, k = [], 0
     for i, cols in enumerate(meas.pattern):
         out.append({"index": i, "name": meas.group.residuals[i], "terms": [(k + n, c) for n, c in enumerate(cols)]})
@@ -113,28 +121,30 @@ def _rows(model: Model, group: str) -> list[dict]:
 
 def _injection(flt: Filter) -> dict:
     model = flt.model
-    plain = [(i, flt.error_index(i)) for i in range(model.nx) if i not in flt.quaternion]
+    plain = [(i, flt.error_index(i)) for i in range(flt.nx) if i not in flt.quaternion]
     return {"plain": plain, "quaternion": list(flt.quaternion), "rotation": list(flt.rotation)}
 
 
-def _common(model: Model) -> dict:
-    flt = ekf(model)
-    prop = propagation(model)
+def _common(model: Model, biases: bool = False) -> dict:
+    flt = ekf(model, biases)
+    prop = propagation(model, biases)
     return {
         "model": model.name, "MODEL": model.name.upper(), "prefix": flt.prefix, "PREFIX": flt.prefix.upper(),
-        "summary": model.summary, "ne": flt.ne, "nx": model.nx, "error_names": list(flt.error_names),
+        "summary": model.summary, "ne": flt.ne, "nx": flt.nx, "plant_nx": model.nx, "error_names": list(flt.error_names),
+        "biases": list(flt.biases), "state_names": list(flt.state_names),
         "groups": [{"name": g.name, "NAME": g.name.upper(), "outputs": list(g.outputs), "residuals": list(g.residuals),
-                    "ny": len(g.outputs), "nr": len(g.residuals), "gate": g.gate, "rows": _rows(model, g.name),
-                    "nnz": sum(len(c) for c in measurement(model, g.name).pattern)} for g in flt.groups],
-        "inject": _injection(flt), "ops": {"propagate": _propagation_kernel(model).ops,
-                                           "dense": 2 * flt.ne**3 + _mapping_kernel(model).ops},
+                    "ny": len(g.outputs), "nr": len(g.residuals), "gate": g.gate, "rows": _rows(model, g.name, biases),
+                    "nnz": sum(len(c) for c in measurement(model, g.name, biases).pattern)} for g in flt.groups],
+        "inject": _injection(flt), "ops": {"propagate": _propagation_kernel(model, biases).ops,
+                                           "dense": 2 * flt.ne**3 + _mapping_kernel(model, biases).ops},
         "mapped": len(prop.mapped), "quaternion": bool(flt.quaternion),
     }  # fmt: skip
 
 
-def c_outputs(model: Model) -> list[render.Output]:
-    """``generated/c/<model>_ekf.h``, ``.c`` (double) and ``_f32.c`` (float)."""
-    common = _common(model)
+def c_outputs(model: Model, biases: bool = False) -> list[render.Output]:
+    """``generated/c/<model>_ekf.h``, ``.c`` (double) and ``_f32.c`` (float); with ``biases``
+    ``<model>_ekf_bias.*``, the filter that estimates the sensor biases."""
+    common = _common(model, biases)
     prefix = common["prefix"]
     header = f"{prefix}.h"
     files = [render.render(f"generated/c/{header}", "c/ekf.h.j2", model.name,
@@ -145,14 +155,13 @@ def c_outputs(model: Model) -> list[render.Output]:
     ne = common["ne"]
     for target in C_TARGETS:
         printer = lambda names, precision=target.precision: _CPrinter(names, precision)
-        propagate = _printed(None, _propagation_kernel(model), printer({s: n[0] for s, n in _propagation_names(model).items()}),
-                             _propagation_names(model))  # fmt: skip
-        mapping = _printed(None, _mapping_kernel(model), printer({s: n[0] for s, n in _propagation_names(model).items()}),
-                           _propagation_names(model))  # fmt: skip
+        pnames = _propagation_names(model, biases)
+        propagate = _printed(None, _propagation_kernel(model, biases), printer({s: n[0] for s, n in pnames.items()}), pnames)
+        mapping = _printed(None, _mapping_kernel(model, biases), printer({s: n[0] for s, n in pnames.items()}), pnames)
         updates = {}
         for g in common["groups"]:
-            names = _measurement_names(model, g["name"])
-            body = _printed(None, _measurement_kernel(model, g["name"]), printer({s: n[0] for s, n in names.items()}), names)
+            names = _measurement_names(model, g["name"], biases)
+            body = _printed(None, _measurement_kernel(model, g["name"], biases), printer({s: n[0] for s, n in names.items()}), names)
             updates[g["name"]] = _body(body, target.ctype, {"nu": str(g["nr"]), "H": str(g["nnz"])},
                                        ("x", "u", "p", "y"))  # fmt: skip
         lit = {name: print_c_number(v, target.precision) for name, v in (("zero", 0.0), ("half", 0.5), ("one", 1.0))}
@@ -178,17 +187,18 @@ def _python_loads(printed: Printed, nx: int) -> list[tuple[str, str]]:
             for name, array, index in printed.loads]  # fmt: skip
 
 
-def python_outputs(model: Model) -> list[render.Output]:
-    """``generated/python/<model>_ekf.py``: scalar Python on lists (``math`` only), beside the plant's module."""
-    common = _common(model)
+def python_outputs(model: Model, biases: bool = False) -> list[render.Output]:
+    """``generated/python/<model>_ekf.py`` (``<model>_ekf_bias.py`` with ``biases``): scalar Python on
+    lists (``math`` only), beside the plant's module."""
+    common = _common(model, biases)
     printer = lambda names: _PyPrinter(names, "math")
-    names = _propagation_names(model)
-    propagate = _printed(None, _propagation_kernel(model), printer({s: n[0] for s, n in names.items()}), names)
-    mapping = _printed(None, _mapping_kernel(model), printer({s: n[0] for s, n in names.items()}), names)
+    names = _propagation_names(model, biases)
+    propagate = _printed(None, _propagation_kernel(model, biases), printer({s: n[0] for s, n in names.items()}), names)
+    mapping = _printed(None, _mapping_kernel(model, biases), printer({s: n[0] for s, n in names.items()}), names)
     updates = {}
     for g in common["groups"]:
-        gnames = _measurement_names(model, g["name"])
-        body = _printed(None, _measurement_kernel(model, g["name"]), printer({s: n[0] for s, n in gnames.items()}), gnames)
+        gnames = _measurement_names(model, g["name"], biases)
+        body = _printed(None, _measurement_kernel(model, g["name"], biases), printer({s: n[0] for s, n in gnames.items()}), gnames)
         updates[g["name"]] = {"loads": _python_loads(body, model.nx), "temps": body.temps,
                               "nu": [e for a, _, e in body.outputs if a == "nu"],
                               "H": [e for a, _, e in body.outputs if a == "H"]}  # fmt: skip

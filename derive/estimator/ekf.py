@@ -84,6 +84,8 @@ class Filter:
     quaternion : the indices of ``qw..qz`` in ``x`` (empty for an Euler-angle model).
     rotation : the indices of ``rot_x..rot_z`` in the error (empty without a quaternion).
     groups : the groups the model measures, in :data:`GROUPS` order.
+    biases : the model's sensor-bias parameters the filter estimates as states instead (random walks
+        appended to x and to the error, ``gyro_bias_x`` ... ``accel_bias_z``), or () for none.
     """
 
     model: Model
@@ -91,14 +93,24 @@ class Filter:
     quaternion: tuple[int, ...]
     rotation: tuple[int, ...]
     groups: tuple[Group, ...]
+    biases: tuple[str, ...] = ()
 
     @property
     def ne(self) -> int:
         return len(self.error_names)
 
     @property
+    def nx(self) -> int:
+        """The filter's state: the plant's, then the estimated biases."""
+        return self.model.nx + len(self.biases)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return self.model.state_names + self.biases
+
+    @property
     def prefix(self) -> str:
-        return f"{self.model.name}_ekf"
+        return f"{self.model.name}_ekf_bias" if self.biases else f"{self.model.name}_ekf"
 
     def group(self, name: str) -> Group:
         for g in self.groups:
@@ -107,8 +119,12 @@ class Filter:
         raise KeyError(f"{self.model.name} has no sensor group {name!r}; it has {[g.name for g in self.groups]}")
 
     def error_index(self, state: int) -> int:
-        """The error coordinate of a state that is not in the quaternion."""
-        return self.error_names.index(self.model.state_names[state])
+        """The error coordinate of a filter state (:attr:`state_names`) that is not in the quaternion."""
+        return self.error_names.index(self.state_names[state])
+
+    def bias_symbols(self) -> tuple[sp.Symbol, ...]:
+        """The symbols of the estimated biases as filter states (``x_gyro_bias_x`` when printed)."""
+        return tuple(sp.Symbol(f"{name}_state", real=True) for name in self.biases)
 
 
 def _residual_names(model: Model, outputs: tuple[str, ...]) -> tuple[str, ...]:
@@ -122,14 +138,20 @@ def _residual_names(model: Model, outputs: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(out)
 
 
+#: The sensor-bias parameters an EKF with ``biases`` estimates as states (derive.options.imu's).
+BIAS_PARAMETERS = tuple(f"{kind}_bias_{axis}" for kind in ("gyro", "accel") for axis in "xyz")
+
+
 @cache
-def ekf(model: Model) -> Filter:
-    """The EKF of ``model``: a model with outputs of at least one sensor group.
+def ekf(model: Model, biases: bool = False) -> Filter:
+    """The EKF of ``model``: a model with outputs of at least one sensor group; with ``biases``, the
+    gyroscope's and accelerometer's biases (:data:`BIAS_PARAMETERS`) are filter states.
 
     Raises
     ------
     ValueError
-        For a model without sensor outputs, or with a quaternion whose attitude is measured in part.
+        For a model without sensor outputs, with a quaternion whose attitude is measured in part, or
+        without the bias parameters asked for.
     """
     names = model.state_names
     quaternion = tuple(model.unit_quaternion)
@@ -158,7 +180,13 @@ def ekf(model: Model) -> Filter:
             f"its outputs are {', '.join(model.output_names) or 'none'}"
         )
     rotation = tuple(errors.index(r) for r in ROTATION_VECTOR) if quaternion else ()
-    return Filter(model, tuple(errors), quaternion, rotation, tuple(groups))
+    estimated: tuple[str, ...] = ()
+    if biases:
+        missing = [n for n in BIAS_PARAMETERS if n not in model.param_names]
+        if missing:
+            raise ValueError(f"{model.name} has no sensor biases to estimate (no parameters {', '.join(missing)}: the option imu adds them)")
+        estimated = BIAS_PARAMETERS
+    return Filter(model, tuple(errors) + estimated, quaternion, rotation, tuple(groups), estimated)
 
 
 def _left(q) -> sp.Matrix:
@@ -169,9 +197,8 @@ def _left(q) -> sp.Matrix:
 
 def _tangent(flt: Filter, x) -> sp.Matrix:
     """E(x), NX x NE: ``dx = E de`` (the quaternion's block ``L(q)[:, 1:] / 2``)."""
-    model = flt.model
-    E = sp.zeros(model.nx, flt.ne)
-    for i in range(model.nx):
+    E = sp.zeros(flt.nx, flt.ne)
+    for i in range(flt.nx):
         if i not in flt.quaternion:
             E[i, flt.error_index(i)] = 1
     if flt.quaternion:
@@ -184,9 +211,8 @@ def _tangent(flt: Filter, x) -> sp.Matrix:
 
 def _cotangent(flt: Filter, x) -> sp.Matrix:
     """T(x), NE x NX: ``de = T dx`` (the quaternion's block ``2 L(q^-1)[1:, :]``); ``T E = I`` at a unit q."""
-    model = flt.model
-    T = sp.zeros(flt.ne, model.nx)
-    for i in range(model.nx):
+    T = sp.zeros(flt.ne, flt.nx)
+    for i in range(flt.nx):
         if i not in flt.quaternion:
             T[flt.error_index(i), i] = 1
     if flt.quaternion:
@@ -254,15 +280,18 @@ def _symmetric(prefix: str, n: int) -> list[list[sp.Symbol]]:
 
 
 @cache
-def propagation(model: Model) -> Propagation:
-    """``P+ = A_e P A_e^T + Q`` on the structural non-zeros of ``A_e`` (see the module docstring)."""
-    flt = ekf(model)
+def propagation(model: Model, biases: bool = False) -> Propagation:
+    """``P+ = A_e P A_e^T + Q`` on the structural non-zeros of ``A_e`` (see the module docstring); the
+    estimated biases are random walks (their rows of the step's Jacobian the identity)."""
+    flt = ekf(model, biases)
     nx, ne = model.nx, flt.ne
-    x = tuple(sp.Symbol(f"x_{n}", real=True) for n in model.state_names)
-    x_next = tuple(sp.Symbol(f"x_next_{n}", real=True) for n in model.state_names)
+    x = tuple(sp.Symbol(f"x_{n}", real=True) for n in flt.state_names)
+    x_next = tuple(sp.Symbol(f"x_next_{n}", real=True) for n in flt.state_names)
     a = _symbols("A_d", nx, nx)
     varying, ones = step_pattern(model)
-    A_d = sp.zeros(nx, nx)
+    A_d = sp.eye(flt.nx)
+    for index in range(nx * nx):
+        A_d[index // nx, index % nx] = 0
     for index in varying:
         A_d[index // nx, index % nx] = a[index // nx][index % nx]
     for index in ones:
@@ -320,14 +349,17 @@ def _wrapped(e: sp.Expr) -> sp.Expr:
 
 
 @cache
-def measurement(model: Model, group: str) -> Measurement:
-    """The residual and Jacobian of ``group`` (see the module docstring)."""
-    flt = ekf(model)
+def measurement(model: Model, group: str, biases: bool = False) -> Measurement:
+    """The residual and Jacobian of ``group`` (see the module docstring); with ``biases`` the sensors'
+    bias parameters are replaced by the filter's bias states."""
+    flt = ekf(model, biases)
     g = flt.group(group)
-    x = [q.symbol for q in model.states]
+    states = flt.bias_symbols()
+    x = [q.symbol for q in model.states] + list(states)
     y = tuple(sp.Symbol(f"y_{n}", real=True) for n in g.outputs)
     rows = [model.output_names.index(n) for n in g.outputs]
-    h = [model.outputs_eq[r] for r in rows]
+    estimated = {model.params[model.param_names.index(n)].symbol: s for n, s in zip(flt.biases, states, strict=True)}
+    h = [model.outputs_eq[r].xreplace(estimated) for r in rows]
     C = sp.Matrix(h).jacobian(x)
     H_all = C * _tangent(flt, x)
     nu, H = [], []

@@ -7,6 +7,7 @@
     groups = { imu = 500, mocap = 100 }     # sensor groups fused, each at its rate (Hz)
     initial = { X = 0.05, rot_z = 0.1 }     # 1-sigma of the initial error, per error coordinate
     process = { X_dot = 0.5 }               # process noise density, per error coordinate (unit/sqrt(s))
+    biases = true                           # estimate the gyroscope's and accelerometer's biases too
 
 The filter is the model's generated C EKF (``<model>_ekf.c``, compiled into the simulation
 library): it predicts over every control period with the commands the plant was given (the wind
@@ -17,7 +18,10 @@ rotation vector, twice a component's sigma); Q is ``diag(process^2 dt)`` per per
 starts at the true initial state with the covariance ``diag(initial^2)``. The defaults
 (:data:`INITIAL`, :data:`PROCESS`) are by the coordinate's kind; a group's rate must be a whole
 number of control periods. The sensors' biases are the model's parameters (the filter estimates
-none), so a drifting bias shows in the NEES.
+none), so a drifting bias shows in the NEES, unless ``biases = true``: the filter of
+``<model>_ekf_bias.c`` then carries the gyroscope's and accelerometer's biases as random-walk states
+(their initial estimate the parameters' values), and the NEES reads the sensors' true bias (the
+parameter plus the sensor bank's own).
 
 Recorded at the flight's record instants (:class:`Estimates`): the estimate, each error coordinate's
 standard deviation, the NEES of the true state's error, and each group's latest NIS.
@@ -39,14 +43,18 @@ from derive.wording import did_you_mean, shown
 
 __all__ = ["INITIAL", "PROCESS", "Estimates", "Estimator", "EstimatorConfig", "error", "from_config", "variances"]
 
-_KEYS = ("type", "groups", "initial", "process")
+_KEYS = ("type", "groups", "initial", "process", "biases")
 #: Default 1-sigma of the initial error by coordinate kind (m, rad, m/s, rad/s, rad/s, soc).
-INITIAL = {"position": 0.05, "attitude": 0.05, "velocity": 0.1, "rate": 0.05, "rotor": 5.0, "other": 0.01}
+INITIAL = {"position": 0.05, "attitude": 0.05, "velocity": 0.1, "rate": 0.05, "rotor": 5.0, "other": 0.01,
+           "gyro_bias": 0.01, "accel_bias": 0.1}
 #: Default process noise density by coordinate kind (unit/sqrt(s)): the unmodelled forces and torques.
-PROCESS = {"position": 0.01, "attitude": 0.01, "velocity": 0.1, "rate": 0.2, "rotor": 5.0, "other": 0.001}
+PROCESS = {"position": 0.01, "attitude": 0.01, "velocity": 0.1, "rate": 0.2, "rotor": 5.0, "other": 0.001,
+           "gyro_bias": 1e-4, "accel_bias": 1e-3}
 
 
 def _kind(name: str) -> str:
+    if name.startswith(("gyro_bias_", "accel_bias_")):
+        return name.rsplit("_", 1)[0]
     if name in ("X", "Y", "Z"):
         return "position"
     if name in ("phi", "theta", "psi", "rot_x", "rot_y", "rot_z"):
@@ -68,6 +76,7 @@ class EstimatorConfig:
     groups: dict[str, float]
     initial: np.ndarray
     process: np.ndarray
+    biases: bool = False
 
 
 def _sigmas(table: object, where: str, names: tuple[str, ...], defaults: Mapping[str, float]) -> np.ndarray:
@@ -98,10 +107,15 @@ def from_config(cfg: Mapping, model: Model, control_rate: float) -> EstimatorCon
     unknown = [k for k in cfg if k not in _KEYS]
     if unknown:
         raise ValueError(f"estimator.{unknown[0]}: unknown key{did_you_mean(unknown[0], _KEYS)}; [estimator] takes {', '.join(_KEYS)}")
+    biases = cfg.get("biases", False)
+    if not isinstance(biases, bool):
+        raise ValueError(f"estimator.biases: expected true or false, got {shown(biases)}")  # noqa: TRY004
     try:
         flt = ekf(model)
+        flt = ekf(model, biases)
     except ValueError as exc:
-        raise ValueError(f"estimator: {exc}") from None
+        where = "estimator.biases" if biases and "bias" in str(exc) else "estimator"
+        raise ValueError(f"{where}: {exc}") from None
     groups = cfg.get("groups")
     if not isinstance(groups, Mapping) or not groups:
         raise ValueError(f"estimator.groups: expected a table of sensor groups and rates, like {{ imu = 500 }}, got {shown(groups)}")
@@ -119,7 +133,7 @@ def from_config(cfg: Mapping, model: Model, control_rate: float) -> EstimatorCon
             raise ValueError(f"{where}: {rate:g} Hz is not the control rate {control_rate:g} Hz divided by a whole number")
         rates[name] = float(rate)
     return EstimatorConfig(rates, _sigmas(cfg.get("initial"), "estimator.initial", flt.error_names, INITIAL),
-                           _sigmas(cfg.get("process"), "estimator.process", flt.error_names, PROCESS))  # fmt: skip
+                           _sigmas(cfg.get("process"), "estimator.process", flt.error_names, PROCESS), biases)  # fmt: skip
 
 
 def variances(flt: Filter, group: str, sensors) -> np.ndarray:
@@ -207,7 +221,8 @@ class Estimator:
 
     def __init__(self, model: Model, config: EstimatorConfig, lib: ctypes.CDLL, n: int, control_rate: float,
                  sensors) -> None:  # fmt: skip
-        self.model, self.filter, self.config, self.lib, self.n = model, ekf(model), config, lib, n
+        self.model, self.filter, self.config, self.lib, self.n = model, ekf(model, config.biases), config, lib, n
+        self.sensors = sensors
         self.dt = 1.0 / control_rate
         self.every = {g: round(control_rate / rate) for g, rate in config.groups.items()}
         self.Q = np.diag(config.process**2 * self.dt).ravel()
@@ -217,15 +232,16 @@ class Estimator:
         self._ptr = ctypes.POINTER(ctypes.c_double)
 
     def _call(self, name: str, *args) -> None:
-        fn = getattr(self.lib, f"{self.model.name}_ekf_{name}")
+        fn = getattr(self.lib, f"{self.filter.prefix}_{name}")
         fn.restype = None
         fn(*[a.ctypes.data_as(self._ptr) if isinstance(a, np.ndarray) else ctypes.c_double(a) for a in args])
 
     def start(self, x0: np.ndarray, params: np.ndarray) -> None:
-        """The estimate at the true initial state ``x0`` (n, nx), P = diag(initial^2)."""
-        self.x = np.array(x0, dtype=float)
-        self.P = np.tile(np.diag(self.config.initial**2).ravel(), (self.n, 1))
+        """The estimate at the true initial state ``x0`` (n, nx), P = diag(initial^2); estimated biases
+        start at the parameters' values."""
         self.p = np.ascontiguousarray(params, dtype=float)
+        self.x = np.hstack([np.array(x0, dtype=float), self.p[:, self._bias_columns()]])
+        self.P = np.tile(np.diag(self.config.initial**2).ravel(), (self.n, 1))
         self.nis_now = {g: np.full(self.n, np.nan) for g in self.config.groups}
         self._sum = {g: np.zeros(self.n) for g in self.config.groups}
         self._rejected = {g: np.zeros(self.n, dtype=int) for g in self.config.groups}
@@ -235,7 +251,7 @@ class Estimator:
 
     def predict(self, u: np.ndarray) -> None:
         """One control period with the inputs ``u`` (n, nu) held (wind zeroed)."""
-        x_out, P_out = np.empty(self.model.nx), np.empty(self.filter.ne**2)
+        x_out, P_out = np.empty(self.filter.nx), np.empty(self.filter.ne**2)
         for i in range(self.n):
             self._u[:] = u[i]
             self._u[self.wind] = 0.0
@@ -245,7 +261,7 @@ class Estimator:
 
     def update(self, k: int, y: np.ndarray, u: np.ndarray) -> None:
         """At control instant ``k``: fuse every group due, from the readings ``y`` (n, ny)."""
-        x_out, P_out, nis = np.empty(self.model.nx), np.empty(self.filter.ne**2), np.empty(1)
+        x_out, P_out, nis = np.empty(self.filter.nx), np.empty(self.filter.ne**2), np.empty(1)
         for group, every in self.every.items():
             if k % every:
                 continue
@@ -264,10 +280,26 @@ class Estimator:
     def _gate(self, group: str) -> float:
         return self.filter.group(group).gate
 
+    def _bias_columns(self) -> list[int]:
+        return [self.model.param_names.index(b) for b in self.filter.biases]
+
+    def true_biases(self) -> np.ndarray:
+        """(n, biases) the sensors' true bias of each estimated one: the parameter plus the sensor
+        bank's own (initial and drifting) bias of that channel."""
+        out = self.p[:, self._bias_columns()].copy()
+        drift = self.sensors.bias if self.sensors is not None else {}
+        for k, name in enumerate(self.filter.biases):
+            channel = name.replace("_bias", "")
+            for sensor in self.sensors.sensors if self.sensors is not None else ():
+                if channel in sensor.channels:
+                    out[:, k] += drift[sensor.name][:, sensor.channels.index(channel)]
+        return out
+
     def record(self, t: float, x_true: np.ndarray) -> None:
         ne = self.filter.ne
         P = self.P.reshape(self.n, ne, ne)
-        e = error(self.filter, x_true, self.x)
+        truth = np.hstack([x_true, self.true_biases()]) if self.filter.biases else x_true
+        e = error(self.filter, truth, self.x)
         with np.errstate(invalid="ignore"):
             try:
                 nees = np.einsum("ni,ni->n", e, np.linalg.solve(P, e[..., None])[..., 0])
@@ -280,7 +312,7 @@ class Estimator:
         t = np.array([r[0] for r in self._records])
         groups = list(self.config.groups)
         return Estimates(
-            self.filter.error_names, self.model.state_names, t, np.array([r[1] for r in self._records]),
+            self.filter.error_names, self.filter.state_names, t, np.array([r[1] for r in self._records]),
             np.array([r[2] for r in self._records]), np.array([r[3] for r in self._records]),
             np.array([r[4] for r in self._records]), {g: np.array([r[5][g] for r in self._records]) for g in groups},
             {g: self._sum[g] / max(self._count[g], 1) for g in groups}, dict(self._count),

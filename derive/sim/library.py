@@ -79,8 +79,8 @@ def _driver_sources(model: Model) -> dict[str, str]:
                   if not o.path.endswith("_f32.c")}  # fmt: skip
         files |= {Path(o.path).name: o.text for o in controller_codegen.python_outputs(system)
                   if o.path.endswith("_numpy.py")}  # fmt: skip
-    if ekf_codegen.has_ekf(model):  # the generated EKF, which a scenario's [estimator] flies (derive.sim.estimator)
-        files |= {Path(o.path).name: o.text for o in ekf_codegen.c_outputs(model) if not o.path.endswith("_f32.c")}
+    for biases in ekf_codegen.variants(model):  # the generated EKFs, which a scenario's [estimator] flies
+        files |= {Path(o.path).name: o.text for o in ekf_codegen.c_outputs(model, biases) if not o.path.endswith("_f32.c")}
     loop_context = {**context, **loop_layout.template_context(model)}  # the closed loop in C (derive.sim.c_loop)
     loop = render.render(f"{model.name}_sim_control.c", "c/sim_control.c.j2", model.name, loop_context)
     files[f"{model.name}_sim_control.c"] = loop.text
@@ -214,7 +214,7 @@ def _build(model: Model, compiler: str, folder: Path, shared: Path) -> None:
             (work / name).write_text(text, encoding="utf-8")
         sources = [f"{model.name}.c", f"{model.name}_sim.c", f"{model.name}_sim_control.c"]
         sources += [f"{system.prefix}.c" for system in controllers.systems(model)]
-        sources += [f"{model.name}_ekf.c"] if ekf_codegen.has_ekf(model) else []
+        sources += [f"{model.name}_ekf{'_bias' * b}.c" for b in ekf_codegen.variants(model)]
         _compile(compiler, work, sources, work / shared.name)
         folder.mkdir(exist_ok=True)
         for built in sorted(work.iterdir(), key=lambda f: f.suffix == ".so"):  # the library last
