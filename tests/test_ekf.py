@@ -22,13 +22,13 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.stats
+from conftest import GENERATED_C, GENERATED_PY, build_c_library, nominal
 
 from derive import catalog
 from derive.analysis.linear import error_state
 from derive.analysis.trim import hover_point
 from derive.estimator import ekf as ekf_math
 from derive.reference import assert_close
-from conftest import GENERATED_C, GENERATED_PY, build_c_library, nominal
 
 EULER, QUAT = "rigid_x_real", "quat_x_real"
 DT = 0.01

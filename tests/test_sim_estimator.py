@@ -15,13 +15,13 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import GENERATED_PY
 
 from derive.cli import main
 from derive.sim import estimator
 from derive.sim.engines import simulate
 from derive.sim.result import euler_from_quaternion
 from derive.sim.scenario import ScenarioError, load_scenario
-from conftest import GENERATED_PY
 
 SCENARIOS = ("estimator_hover", "estimator_steps")
 

@@ -120,7 +120,6 @@ def _rows(model: Model, group: str, biases: bool) -> list[dict]:
 
 
 def _injection(flt: Filter) -> dict:
-    model = flt.model
     plain = [(i, flt.error_index(i)) for i in range(flt.nx) if i not in flt.quaternion]
     return {"plain": plain, "quaternion": list(flt.quaternion), "rotation": list(flt.rotation)}
 
