@@ -19,7 +19,7 @@ BUILD ?= $(abspath $(HERE)../../build/firmware)
 include $(abspath $(HERE)../../generated/c)/quadcopter_models.mk
 
 # The plants: the list names each model's controller (<model>_pid) too.
-PLANTS := $(filter-out %_pid,$(QUADCOPTER_MODELS))
+PLANTS := $(filter-out %_pid %_lqr %_ekf %_ekf_bias,$(QUADCOPTER_MODELS))
 ifeq ($(filter $(MODEL),$(PLANTS)),)
 $(error MODEL=$(MODEL) is not one of: $(PLANTS))
 endif
@@ -50,7 +50,9 @@ OBJ      := $(BUILD)/obj
 OUT      := $(BUILD)/$(MODEL)
 ELF      := $(OUT)/flight.elf
 HOST     := $(OUT)/flight_host
-GEN_OBJS := $(patsubst $(QUADCOPTER_MODELS_DIR)%.c,$(OBJ)/%.o,$(QUADCOPTER_MODELS_F32_SOURCES))
+# Every plant and controller (the EKFs only where a flight flies one: ekf-elf, its model's filter).
+GEN_OBJS := $(patsubst $(QUADCOPTER_MODELS_DIR)%.c,$(OBJ)/%.o,$(filter-out %_ekf_f32.c %_ekf_bias_f32.c,$(QUADCOPTER_MODELS_F32_SOURCES)))
+EKF_OBJS := $(OBJ)/$(MODEL)_ekf_f32.o
 
 EKF_ELF  := $(OUT)/flight_ekf.elf
 EKF_HOST := $(OUT)/flight_ekf_host
@@ -61,7 +63,7 @@ host: $(HOST)
 ekf-elf: $(EKF_ELF)
 ekf-host: $(EKF_HOST)
 
-# Every model is compiled and linked, as QUADCOPTER_MODELS_F32_SOURCES says; --gc-sections keeps
+# Every plant and controller is compiled and linked (QUADCOPTER_MODELS_F32_SOURCES but the EKFs); --gc-sections keeps
 # only what the loop calls.
 $(ELF): $(OUT)/flight.o $(OBJ)/startup.o $(OBJ)/semihosting.o $(GEN_OBJS) $(HERE)mps2_an386.ld
 	$(CROSS)gcc $(LDFLAGS) -Wl,-Map=$(@:.elf=.map) $(filter %.o,$^) -lm -o $@
@@ -71,7 +73,7 @@ $(OUT)/flight.o: $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(QUADCOPTER
 	@mkdir -p $(@D)
 	$(CROSS)gcc $(CFLAGS) $(MODEL_DEFS) $(FLIGHT_CFLAGS) -c $< -o $@
 
-$(EKF_ELF): $(OUT)/flight_ekf.o $(OBJ)/startup.o $(OBJ)/semihosting.o $(GEN_OBJS) $(HERE)mps2_an386.ld
+$(EKF_ELF): $(OUT)/flight_ekf.o $(OBJ)/startup.o $(OBJ)/semihosting.o $(GEN_OBJS) $(EKF_OBJS) $(HERE)mps2_an386.ld
 	$(CROSS)gcc $(LDFLAGS) -Wl,-Map=$(@:.elf=.map) $(filter %.o,$^) -lm -o $@
 
 $(OUT)/flight_ekf.o: $(HERE)flight.c $(QUADCOPTER_MODELS_DIR)$(MODEL).h $(QUADCOPTER_MODELS_DIR)$(MODEL)_pid.h \
