@@ -495,7 +495,9 @@ def main(argv: list[str] | None = None) -> int:
         symforce_gen.main(args.build / "symforce", args.models)
         return 0
     if args.command == "ekf-gen":
-        ekfbench.generate(args.build / "ekf" / "symforce", tuple(args.models))  # SymForce: in .venv-bench only
+        from bench import symforce_gen  # noqa: F401  (SymForce, in .venv-bench only: its epsilon set first)
+
+        ekfbench.generate(args.build / "ekf" / "symforce", tuple(args.models))
         return 0
     if args.command == "symforce-python":
         name = args.models[0]
