@@ -495,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
         symforce_gen.main(args.build / "symforce", args.models)
         return 0
     if args.command == "ekf-gen":
-        from bench import symforce_gen  # noqa: F401  (SymForce, in .venv-bench only: its epsilon set first)
+        from bench import symforce_gen  # SymForce, in .venv-bench only: imported first, it sets its epsilon
 
         ekfbench.generate(args.build / "ekf" / "symforce", tuple(args.models))
         return 0
