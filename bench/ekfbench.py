@@ -107,7 +107,6 @@ extern "C" {
 constexpr int NX = {{nx}}, NE = {{ne}}, NV = {{nv}}, NQ = {{nq}}, NU = NE * (NE + 1) / 2, CASES = {{cases}};
 static const int VARYING[NV] = { {{varying}} };
 static const int QUAT[NQ > 0 ? NQ : 1] = { {{quat}} };
-static const int ONES[{{nones}} > 0 ? {{nones}} : 1] = { {{ones}} };
 
 template <typename S> struct Inputs {
     S x[CASES][NX], xn[CASES][NX], Ad[CASES][NX * NX], P[CASES][NE * NE], Q[CASES][NE * NE];
@@ -254,11 +253,10 @@ def _build(name: str, entry: dict, folder: Path, level: str) -> Path:
     from derive.render import environment
 
     folder.mkdir(parents=True, exist_ok=True)
-    _, ones = step_pattern(build(name))
     source = environment().from_string(_HARNESS).render(
         model=name, header=entry["header"], function=entry["function"], nx=entry["nx"], ne=entry["ne"],
         nv=len(entry["varying"]), nq=len(entry["quaternion"]), cases=CASES, varying=", ".join(map(str, entry["varying"])),
-        quat=", ".join(map(str, entry["quaternion"])) or "0", ones=", ".join(map(str, ones)) or "0", nones=len(ones),
+        quat=", ".join(map(str, entry["quaternion"])) or "0",
     )  # fmt: skip
     (folder / "harness.cc").write_text(source, encoding="utf-8")
     objects = []

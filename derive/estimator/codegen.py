@@ -126,7 +126,6 @@ def _injection(flt: Filter) -> dict:
 
 def _common(model: Model, biases: bool = False) -> dict:
     flt = ekf(model, biases)
-    prop = propagation(model, biases)
     return {
         "model": model.name, "MODEL": model.name.upper(), "prefix": flt.prefix, "PREFIX": flt.prefix.upper(),
         "summary": model.summary, "ne": flt.ne, "nx": flt.nx, "plant_nx": model.nx, "error_names": list(flt.error_names),
@@ -136,7 +135,7 @@ def _common(model: Model, biases: bool = False) -> dict:
                     "nnz": sum(len(c) for c in measurement(model, g.name, biases).pattern)} for g in flt.groups],
         "inject": _injection(flt), "ops": {"propagate": _propagation_kernel(model, biases).ops,
                                            "dense": 2 * flt.ne**3 + _mapping_kernel(model, biases).ops},
-        "mapped": len(prop.mapped), "quaternion": bool(flt.quaternion),
+        "quaternion": bool(flt.quaternion),
     }  # fmt: skip
 
 

@@ -111,7 +111,6 @@ def from_config(cfg: Mapping, model: Model, control_rate: float) -> EstimatorCon
     if not isinstance(biases, bool):
         raise ValueError(f"estimator.biases: expected true or false, got {shown(biases)}")  # noqa: TRY004
     try:
-        flt = ekf(model)
         flt = ekf(model, biases)
     except ValueError as exc:
         where = "estimator.biases" if biases and "bias" in str(exc) else "estimator"
@@ -230,11 +229,19 @@ class Estimator:
         self.R = {g: variances(self.filter, g, sensors) for g in config.groups}
         self.wind = [i for i, name in enumerate(model.input_names) if name.startswith("wind_")]
         self._ptr = ctypes.POINTER(ctypes.c_double)
+        self._functions = {}  # looked up once: predict and the updates run every control period
+        for name in ("predict", *(f"update_{g}" for g in config.groups)):
+            self._functions[name] = getattr(lib, f"{self.filter.prefix}_{name}")
+            self._functions[name].restype = None
 
     def _call(self, name: str, *args) -> None:
-        fn = getattr(self.lib, f"{self.filter.prefix}_{name}")
-        fn.restype = None
-        fn(*[a.ctypes.data_as(self._ptr) if isinstance(a, np.ndarray) else ctypes.c_double(a) for a in args])
+        self._functions[name](*[a.ctypes.data_as(self._ptr) if isinstance(a, np.ndarray) else ctypes.c_double(a) for a in args])
+
+    def _inputs(self, u: np.ndarray) -> np.ndarray:
+        """The inputs as the filter sees them: the wind it does not know zeroed."""
+        out = np.array(u, dtype=float)
+        out[:, self.wind] = 0.0
+        return out
 
     def start(self, x0: np.ndarray, params: np.ndarray) -> None:
         """The estimate at the true initial state ``x0`` (n, nx), P = diag(initial^2); estimated biases
@@ -247,38 +254,32 @@ class Estimator:
         self._rejected = {g: np.zeros(self.n, dtype=int) for g in self.config.groups}
         self._count = dict.fromkeys(self.config.groups, 0)
         self._records: list[tuple] = []
-        self._u = np.zeros(self.model.nu)
 
     def predict(self, u: np.ndarray) -> None:
         """One control period with the inputs ``u`` (n, nu) held (wind zeroed)."""
         x_out, P_out = np.empty(self.filter.nx), np.empty(self.filter.ne**2)
+        u = self._inputs(u)
         for i in range(self.n):
-            self._u[:] = u[i]
-            self._u[self.wind] = 0.0
-            self._call("predict", np.ascontiguousarray(self.x[i]), np.ascontiguousarray(self.P[i]), self._u,
+            self._call("predict", np.ascontiguousarray(self.x[i]), np.ascontiguousarray(self.P[i]), u[i],
                        np.ascontiguousarray(self.p[i]), self.dt, self.Q, x_out, P_out)  # fmt: skip
             self.x[i], self.P[i] = x_out, P_out
 
     def update(self, k: int, y: np.ndarray, u: np.ndarray) -> None:
         """At control instant ``k``: fuse every group due, from the readings ``y`` (n, ny)."""
         x_out, P_out, nis = np.empty(self.filter.nx), np.empty(self.filter.ne**2), np.empty(1)
+        u = self._inputs(u)
         for group, every in self.every.items():
             if k % every:
                 continue
             self._count[group] += 1
             for i in range(self.n):
-                self._u[:] = u[i]
-                self._u[self.wind] = 0.0
-                self._call(f"update_{group}", np.ascontiguousarray(self.x[i]), np.ascontiguousarray(self.P[i]), self._u,
+                self._call(f"update_{group}", np.ascontiguousarray(self.x[i]), np.ascontiguousarray(self.P[i]), u[i],
                            np.ascontiguousarray(y[i, self.rows[group]]), np.ascontiguousarray(self.p[i]), self.R[group],
                            x_out, P_out, nis)  # fmt: skip
                 self.x[i], self.P[i] = x_out, P_out
                 self.nis_now[group][i] = nis[0]
                 self._sum[group][i] += nis[0]
-                self._rejected[group][i] += int(nis[0] > self._gate(group))
-
-    def _gate(self, group: str) -> float:
-        return self.filter.group(group).gate
+                self._rejected[group][i] += int(nis[0] > self.filter.group(group).gate)
 
     def _bias_columns(self) -> list[int]:
         return [self.model.param_names.index(b) for b in self.filter.biases]
